@@ -1,0 +1,1 @@
+"""Sub-commands of the ``navapp`` command line (floor 5: may import anything)."""
