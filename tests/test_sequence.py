@@ -103,7 +103,7 @@ def test_kinematics_errors_name_the_field(tmp_path):
 def test_non_dicom_and_geometry_free_files_are_named(tmp_path):
     bad = tmp_path / "x.dcm"
     bad.write_bytes(b"hello")
-    with pytest.raises(SequenceError, match="x.dcm"):
+    with pytest.raises(SequenceError, match=r"x\.dcm"):
         read_dicom_frame(bad)
     import pydicom
     from pydicom.data import get_testdata_file
