@@ -1,0 +1,34 @@
+"""Shared test set-up: headless Qt, isolated cache, and a guard against leaked threads."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    """Demo data and other cached files go to a per-session temporary folder, never ~/.cache."""
+    cache = tmp_path_factory.getbasetemp() / "navapp-cache"
+    monkeypatch.setenv("NAVAPP_CACHE_DIR", str(cache))
+
+
+@pytest.fixture
+def no_thread_leak():
+    """Fail the test when it leaves a thread running (allows 5 s for threads to wind down)."""
+    before = set(threading.enumerate())
+    yield
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        extra = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+        if not extra:
+            return
+        time.sleep(0.05)
+    names = ", ".join(sorted(t.name for t in extra))
+    pytest.fail(f"threads left running after the test: {names}")
