@@ -1,1 +1,31 @@
-"""navapp.igtl"""
+"""navapp.igtl: OpenIGTLink messages (LPS), wire codec (RAS on the wire), connections.
+
+- :mod:`navapp.igtl.messages`: frozen message dataclasses and :class:`StatusCode`.
+- :mod:`navapp.igtl.codec`: ``encode`` / ``decode``, CRC-64, :class:`ProtocolError`.
+- :mod:`navapp.igtl.connection`: :class:`IgtlServer`, :class:`IgtlClient`, :class:`LinkState`.
+"""
+
+from navapp.igtl.codec import ProtocolError, crc64, decode, encode
+from navapp.igtl.messages import (
+    ImageMessage,
+    Message,
+    PointMessage,
+    StatusCode,
+    StatusMessage,
+    StringMessage,
+    TransformMessage,
+)
+
+__all__ = [
+    "ImageMessage",
+    "Message",
+    "PointMessage",
+    "ProtocolError",
+    "StatusCode",
+    "StatusMessage",
+    "StringMessage",
+    "TransformMessage",
+    "crc64",
+    "decode",
+    "encode",
+]
