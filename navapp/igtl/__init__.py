@@ -6,6 +6,13 @@
 """
 
 from navapp.igtl.codec import ProtocolError, crc64, decode, encode
+from navapp.igtl.connection import (
+    IgtlClient,
+    IgtlServer,
+    LinkState,
+    LinkStats,
+    NotConnectedError,
+)
 from navapp.igtl.messages import (
     ImageMessage,
     Message,
@@ -17,8 +24,13 @@ from navapp.igtl.messages import (
 )
 
 __all__ = [
+    "IgtlClient",
+    "IgtlServer",
     "ImageMessage",
+    "LinkState",
+    "LinkStats",
     "Message",
+    "NotConnectedError",
     "PointMessage",
     "ProtocolError",
     "StatusCode",
