@@ -16,7 +16,7 @@ from vtkmodules.vtkCommonCore import vtkPoints
 from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
 from vtkmodules.vtkCommonTransforms import vtkTransform
 from vtkmodules.vtkFiltersCore import vtkTubeFilter
-from vtkmodules.vtkFiltersGeneral import vtkTransformPolyDataFilter
+from vtkmodules.vtkFiltersGeneral import vtkTransformFilter
 from vtkmodules.vtkFiltersSources import (
     vtkCubeSource,
     vtkCylinderSource,
@@ -80,6 +80,8 @@ class SceneActor:
 
     #: Whether the actor is drawn in slice views (else only in the 3D view).
     in_slice_views = True
+    #: In slice views, draw on the overlay layer (over the image and planned line).
+    slice_overlay = False
 
     def __init__(self) -> None:
         self._attached: list[tuple[vtkRenderer, list[vtkProp]]] = []
@@ -145,6 +147,8 @@ class SceneActor:
 class PointMarker(SceneActor):
     """A sphere at an RAS point (target, entry, fiducial...)."""
 
+    slice_overlay = True
+
     def __init__(self, color: Color = (1.0, 0.2, 0.2), radius_mm: float = 2.5) -> None:
         super().__init__()
         self.color = tuple(float(c) for c in color)
@@ -196,6 +200,8 @@ class TrajectoryLine(SceneActor):
 
 class NeedleActor(SceneActor):
     """A needle: a straight or constant-radius curve from its entry, and its tip."""
+
+    slice_overlay = True
 
     def __init__(
         self,
@@ -461,7 +467,7 @@ class RobotModel(SceneActor):
         cylinder.SetCenter(0.0, (z0 + z1) / 2.0, 0.0)
         to_z = vtkTransform()
         to_z.RotateX(90.0)
-        transformed = vtkTransformPolyDataFilter()
+        transformed = vtkTransformFilter()
         transformed.SetTransform(to_z)
         transformed.SetInputConnection(cylinder.GetOutputPort())
         return transformed

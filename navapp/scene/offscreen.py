@@ -4,8 +4,8 @@ VTK's ``vtkOSOpenGLRenderWindow`` prints "libOSMesa not found" and then crashes
 the process when the library is missing, so :func:`require_osmesa` looks for it
 first and raises :class:`RenderingUnavailable` naming the Debian package.
 
-An :class:`OffscreenWindow` hosts one ``vtkRenderer`` at a time; the renderer
-itself belongs to a view (see :mod:`navapp.scene.views`), so the same renderer
+An :class:`OffscreenWindow` hosts one view's renderers at a time; they belong
+to the view (see :mod:`navapp.scene.views`), so the same renderer
 can later be hosted by a Qt ``QVTKRenderWindowInteractor`` instead.
 """
 
@@ -63,7 +63,7 @@ def require_osmesa() -> str:
 class OffscreenWindow:
     """A ``vtkOSOpenGLRenderWindow`` of ``size`` = (width, height) pixels.
 
-    :meth:`render` draws one renderer filling the window and returns the image as an
+    :meth:`render` draws one view's renderers (layers) filling the window and returns the image as an
     (height, width, 3) uint8 array, row 0 at the top (like a PNG or a Qt image).
     """
 
@@ -75,7 +75,7 @@ class OffscreenWindow:
         self._window.SetOffScreenRendering(1)
         self._window.SetMultiSamples(0)
         self._window.SetAlphaBitPlanes(0)
-        self._renderer: vtkRenderer | None = None
+        self._renderers: tuple[vtkRenderer, ...] = ()
         self._pixels = vtkUnsignedCharArray()
         self.set_size(size)
 
@@ -98,21 +98,27 @@ class OffscreenWindow:
         if (width, height) != tuple(self._window.GetSize()):
             self._window.SetSize(width, height)
 
-    def host(self, renderer: vtkRenderer) -> None:
-        """Make ``renderer`` the one renderer drawn by this window (full viewport)."""
-        if renderer is self._renderer:
+    def host(self, renderers) -> None:
+        """Make ``renderers`` (one ``vtkRenderer`` or a sequence, bottom layer first)
+        the ones drawn by this window, each over the full window."""
+        if isinstance(renderers, vtkRenderer):
+            renderers = (renderers,)
+        renderers = tuple(renderers)
+        if renderers == self._renderers:
             return
-        if self._renderer is not None:
-            self._window.RemoveRenderer(self._renderer)
-        renderer.SetViewport(0.0, 0.0, 1.0, 1.0)
-        self._window.AddRenderer(renderer)
-        self._renderer = renderer
+        for renderer in self._renderers:
+            self._window.RemoveRenderer(renderer)
+        self._window.SetNumberOfLayers(max(1, *(r.GetLayer() + 1 for r in renderers)))
+        for renderer in renderers:
+            renderer.SetViewport(0.0, 0.0, 1.0, 1.0)
+            self._window.AddRenderer(renderer)
+        self._renderers = renderers
 
-    def render(self, renderer: vtkRenderer | None = None) -> np.ndarray:
-        """Render (``renderer`` if given, else the hosted one) and return (H, W, 3) uint8."""
-        if renderer is not None:
-            self.host(renderer)
-        if self._renderer is None:
+    def render(self, renderers=None) -> np.ndarray:
+        """Render (``renderers`` if given, else the hosted ones); (H, W, 3) uint8."""
+        if renderers is not None:
+            self.host(renderers)
+        if not self._renderers:
             raise RuntimeError("OffscreenWindow.render: no renderer hosted")
         self._window.Render()
         width, height = self.size
@@ -125,9 +131,9 @@ class OffscreenWindow:
         """Release the OpenGL context and the hosted renderer. Safe to call twice."""
         if self._window is None:
             return
-        if self._renderer is not None:
-            self._window.RemoveRenderer(self._renderer)
-            self._renderer = None
+        for renderer in self._renderers:
+            self._window.RemoveRenderer(renderer)
+        self._renderers = ()
         self._window.Finalize()
         self._window = None
 

@@ -8,9 +8,9 @@
 >>> scene.save_png("shot.png")                        # the four views tiled
 >>> scene.close()
 
-The scene owns the renderers (one per view, in ``scene.views``) and, for
+The scene owns the renderers (``scene.views[name].renderers``) and, for
 offscreen rendering, one :class:`OffscreenWindow` per view created on first
-use. A GUI hosts ``scene.views[name].renderer`` in its own render windows instead
+use. A GUI hosts ``scene.views[name].renderers`` in its own render windows instead
 and never calls the offscreen methods.
 """
 
@@ -132,7 +132,8 @@ class Scene:
             if name == "3d":
                 actor.attach(view.renderer, slice_view=False)
             elif actor.in_slice_views:
-                actor.attach(view.renderer, slice_view=True)
+                layer = view.overlay if actor.slice_overlay else view.renderer
+                actor.attach(layer, slice_view=True)
         self._actors.append(actor)
         return actor
 
@@ -217,7 +218,7 @@ class Scene:
             window = OffscreenWindow(v.size)
             self._windows[view] = window
         window.set_size(v.size)
-        return window.render(v.renderer)
+        return window.render(v.renderers)
 
     def compose_four_views(self, size: tuple[int, int] | None = None) -> np.ndarray:
         """The four views tiled as in Slicer's Four-Up layout (axial | 3D over
@@ -249,6 +250,19 @@ class Scene:
     def render_windows(self) -> dict[str, OffscreenWindow]:
         """The offscreen windows created so far, by view (for tests)."""
         return dict(self._windows)
+
+    def vtk_objects(self) -> list:
+        """The VTK objects this scene holds: render windows, renderers, the volume
+        image, the props of every actor (for leak checks: after :meth:`close` only
+        the caller's references remain)."""
+        objects = [w.vtk_window for w in self._windows.values()]
+        for view in self.views.values():
+            objects.extend(view.renderers)
+        if self._image is not None:
+            objects.append(self._image)
+        for actor in self._actors:
+            objects.extend(actor.props())
+        return objects
 
     # ------------------------------------------------------------ life cycle
     def close(self) -> None:

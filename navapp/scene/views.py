@@ -1,8 +1,10 @@
 """The four views: three slice views (axial, coronal, sagittal) and a 3D view.
 
-Each view owns a ``vtkRenderer``, its camera set-up and its props, and nothing
-else: a render window (offscreen here, a Qt ``QVTKRenderWindowInteractor`` in the
-GUI) only hosts the renderer. World coordinates are RAS mm.
+Each view owns its renderers, camera set-up and props, and nothing else: a render
+window (offscreen here, a Qt ``QVTKRenderWindowInteractor`` in the GUI) only hosts
+``view.renderers`` (a slice view has two layers: the image and planned line below,
+the needle and markers above; the window needs ``SetNumberOfLayers(2)``). World
+coordinates are RAS mm.
 
 Slice views are oriented as in 3D Slicer:
 
@@ -144,6 +146,12 @@ class SliceView:
         self.name = name
         self.renderer = vtkRenderer()
         self.renderer.SetBackground(0.0, 0.0, 0.0)
+        # Layer 1: drawn over layer 0 whatever the depth (the needle over the planned
+        # line, markers over both), with the same camera and slab clipping.
+        self.overlay = vtkRenderer()
+        self.overlay.SetLayer(1)
+        self.overlay.InteractiveOff()
+        self.overlay.SetActiveCamera(self.renderer.GetActiveCamera())
         self._axes = orientation.axes()
         self._point = np.zeros(3)
         self._size = (1, 1)
@@ -177,6 +185,11 @@ class SliceView:
         self._update_pipeline()
 
     # ------------------------------------------------------------ properties
+    @property
+    def renderers(self) -> tuple[vtkRenderer, ...]:
+        """The renderers a window must host, bottom layer first (window layers: 2)."""
+        return (self.renderer, self.overlay)
+
     @property
     def slice_point(self) -> np.ndarray:
         """(3,) RAS point the slice passes through and the view is centred on."""
@@ -336,8 +349,9 @@ class SliceView:
         camera.SetClippingRange(d - self._slab_mm, d + near_offset)
 
     def close(self) -> None:
-        """Drop the props and inputs (the renderer must not be hosted any more)."""
+        """Drop the props and inputs (the renderers must not be hosted any more)."""
         self.renderer.RemoveAllViewProps()
+        self.overlay.RemoveAllViewProps()
         self._reslice.RemoveAllInputs()
         self._image_mapper.RemoveAllInputs()
         self._geometry = None
@@ -403,6 +417,11 @@ class View3D:
         self._elevation_deg = 20.0
 
     @property
+    def renderers(self) -> tuple[vtkRenderer, ...]:
+        """The renderers a window must host (one)."""
+        return (self.renderer,)
+
+    @property
     def size(self) -> tuple[int, int]:
         return self._size
 
@@ -447,14 +466,19 @@ class View3D:
         self.reset_camera()
 
     def reset_camera(self) -> None:
-        """Look at the volume from anterior (patient's right on the left, superior up),
-        turned by the camera angles, framing the whole volume."""
+        """Look at the volume (without one: the visible props) from anterior (patient's
+        right on the left, superior up), turned by the camera angles, framing it all."""
         camera = self.renderer.GetActiveCamera()
         if self._geometry is not None:
             centre = self._geometry.centre_ras()
             radius = 0.5 * float(np.linalg.norm(np.ptp(self._geometry.corners_ras(), axis=0)))
         else:
-            centre, radius = np.zeros(3), 100.0
+            bounds = np.array(self.renderer.ComputeVisiblePropBounds()).reshape(3, 2)
+            if np.all(bounds[:, 1] >= bounds[:, 0]):
+                centre = bounds.mean(axis=1)
+                radius = max(1.0, 0.5 * float(np.linalg.norm(bounds[:, 1] - bounds[:, 0])))
+            else:
+                centre, radius = np.zeros(3), 100.0
         camera.SetFocalPoint(*centre.tolist())
         camera.SetPosition(*(centre + np.array([0.0, 4.0 * radius, 0.0])).tolist())
         camera.SetViewUp(0.0, 0.0, 1.0)
