@@ -1,0 +1,254 @@
+"""Interoperability with the OpenIGTLink reference implementation (C++ library 1.11 examples).
+
+Both directions on loopback:
+- the reference ImagerClient, TrackerClient, StringClient and StatusClient send to a
+  navapp IgtlServer, which must receive the images, matrices, strings and status
+  codes those programs send (read from their sources and from what they print);
+- a navapp IgtlClient sends TRANSFORM, IMAGE, STRING and STATUS to the reference
+  ReceiveServer, and the test parses what it prints.
+
+The examples are compiled once per test session into a temporary folder; the
+tests skip with the reason when g++ or the library is missing.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import socket
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+from igtl_peers.peers import build, image_dir
+
+from navapp.geometry import PlaneGeometry, lps_to_ras, matrix_lps_to_ras, orthonormal_frame
+from navapp.igtl import (
+    IgtlClient,
+    IgtlServer,
+    ImageMessage,
+    StatusCode,
+    StatusMessage,
+    StringMessage,
+    TransformMessage,
+)
+
+pytestmark = pytest.mark.interop
+
+TIMEOUT = 10.0
+
+
+class Peer:
+    """A reference program running as a subprocess, its output collected by two threads."""
+
+    def __init__(self, args: list[str]) -> None:
+        if shutil.which("stdbuf"):
+            args = ["stdbuf", "-oL", "-eL", *args]
+        self.proc = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+        )
+        self.lines: list[str] = []
+        self._lock = threading.Lock()
+        self._readers = [
+            threading.Thread(target=self._read, args=(pipe,), daemon=True)
+            for pipe in (self.proc.stdout, self.proc.stderr)
+        ]
+        for t in self._readers:
+            t.start()
+
+    def _read(self, pipe) -> None:
+        for line in pipe:
+            with self._lock:
+                self.lines.append(line.rstrip("\n"))
+
+    def output(self) -> list[str]:
+        with self._lock:
+            return list(self.lines)
+
+    def wait_for_output(self, predicate, timeout=TIMEOUT) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate(self.output()):
+                return True
+            time.sleep(0.02)
+        return predicate(self.output())
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(TIMEOUT)
+        for t in self._readers:
+            t.join(TIMEOUT)
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+@pytest.fixture
+def server(no_thread_leak):
+    srv = IgtlServer(port=0, name="navapp", stale_after_s=None).start()
+    yield srv
+    srv.stop()
+
+
+def parse_printed_matrices(lines: list[str]) -> list[np.ndarray]:
+    """igtl::PrintMatrix blocks: '=============', four 'a, b, c, d' rows, '============='."""
+    mats, rows = [], []
+    for line in lines:
+        if line.startswith("====="):
+            if len(rows) == 4:
+                mats.append(np.array(rows))
+            rows = []
+            continue
+        parts = line.split(",")
+        if len(parts) == 4:
+            try:
+                rows.append([float(p) for p in parts])
+            except ValueError:
+                rows = []
+    return mats
+
+
+# --------------------------------------------- reference clients -> navapp
+def test_reference_imager_client_images(server):
+    exe = build("Imager/ImagerClient.cxx")
+    peer = Peer([str(exe), "127.0.0.1", str(server.port), "200", str(image_dir())])
+    try:
+        images = [server.wait_for("ImagerClient", TIMEOUT) for _ in range(100)]
+    finally:
+        peer.stop()
+    assert all(isinstance(m, ImageMessage) for m in images)
+    raws = [
+        np.fromfile(image_dir() / f"igtlTestImage{k}.raw", dtype=np.uint8).reshape(256, 256)
+        for k in range(1, 6)
+    ]
+    for i, m in enumerate(images):
+        assert m.pixels.dtype == np.uint8 and m.pixels.shape == (256, 256)
+        np.testing.assert_array_equal(m.pixels, raws[i % 5], err_msg=f"image {i}")
+    g = images[0].geometry
+    # The example's matrix: i axis RAS +x, j axis RAS -y, position 0; spacing 1, 1, 5.
+    np.testing.assert_allclose(g.row_direction, [-1.0, 0.0, 0.0], atol=1e-7)  # RAS +x in LPS
+    np.testing.assert_allclose(g.column_direction, [0.0, 1.0, 0.0], atol=1e-7)  # RAS -y in LPS
+    assert g.pixel_spacing == (1.0, 1.0)
+    assert images[0].slice_spacing == 5.0
+    np.testing.assert_allclose(images[0].centre_lps, [0.0, 0.0, 0.0], atol=1e-9)
+    assert server.stats.crc_errors == 0 and server.stats.peers_dropped == 0
+
+
+def test_reference_tracker_client_matrices(server):
+    exe = build("Tracker/TrackerClient.cxx")
+    peer = Peer([str(exe), "127.0.0.1", str(server.port), "100"])
+    try:
+        received = [server.wait_for("Tracker", TIMEOUT) for _ in range(10)]
+        assert peer.wait_for_output(lambda lines: len(parse_printed_matrices(lines)) >= 10)
+    finally:
+        peer.stop()
+    printed = parse_printed_matrices(peer.output())[:10]
+    assert all(isinstance(m, TransformMessage) for m in received)
+    for i, (msg, ras) in enumerate(zip(received, printed, strict=True)):
+        np.testing.assert_allclose(
+            matrix_lps_to_ras(msg.matrix_lps), ras, atol=1e-4, err_msg=f"matrix {i}"
+        )
+        assert msg.timestamp > 1.0e9  # the example stamps every message with the time
+    # The example's path: position (50 cos phi, 50 sin phi, 50 cos phi), phi += 0.2.
+    for i, msg in enumerate(received):
+        phi = 0.2 * i
+        expected = [50 * np.cos(phi), 50 * np.sin(phi), 50 * np.cos(phi)]
+        np.testing.assert_allclose(lps_to_ras(msg.matrix_lps[:3, 3]), expected, atol=1e-3)
+
+
+def test_reference_string_client_strings(server):
+    exe = build("String/StringClient.cxx")
+    peer = Peer([str(exe), "127.0.0.1", str(server.port), "100"])
+    try:
+        got = [server.wait_for("StringMessage", TIMEOUT) for _ in range(7)]
+    finally:
+        peer.stop()
+    expected = ["OpenIGTLink", "Network", "Communication", "Protocol", "Image Guided Therapy"]
+    assert [m.text for m in got] == [expected[i % 5] for i in range(7)]
+
+
+def test_reference_status_client_status(server):
+    exe = build("Status/StatusClient.cxx")
+    peer = Peer([str(exe), "127.0.0.1", str(server.port)])
+    try:
+        got = [server.wait_for("Device", TIMEOUT) for _ in range(2)]  # one a second
+    finally:
+        peer.stop()
+    for m in got:
+        assert isinstance(m, StatusMessage)
+        assert m.code is StatusCode.OK and m.subcode == 128
+        assert m.error_name == "OK!"
+        assert m.status_string == "This is a test to send status message."
+
+
+def test_several_reference_clients_at_once(server):
+    tracker = Peer([str(build("Tracker/TrackerClient.cxx")), "127.0.0.1", str(server.port), "50"])
+    strings = Peer([str(build("String/StringClient.cxx")), "127.0.0.1", str(server.port), "50"])
+    try:
+        assert all(server.wait_for("Tracker", TIMEOUT) is not None for _ in range(10))
+        assert [server.wait_for("StringMessage", TIMEOUT).text for _ in range(3)] == [
+            "OpenIGTLink",
+            "Network",
+            "Communication",
+        ]
+        assert len(server.clients) == 2
+    finally:
+        tracker.stop()
+        strings.stop()
+
+
+# --------------------------------------------- navapp -> reference server
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_navapp_client_to_reference_receive_server(no_thread_leak):
+    exe = build("Receiver/ReceiveServer.cxx")
+    port = free_port()
+    peer = Peer([str(exe), str(port)])
+    client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
+    lps = np.eye(4)
+    lps[:3, :3] = orthonormal_frame([0.0, 0.6, 0.8], hint=[1.0, 0.0, 0.0])
+    lps[:3, 3] = [11.5, -22.25, 33.0]
+    geometry = PlaneGeometry([5.0, 6.0, 7.0], [1, 0, 0], [0, 0, -1], (0.8, 0.6), 48, 64)
+    pixels = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
+    try:
+        assert client.connect(TIMEOUT)
+        client.send(TransformMessage("TGT_000001", lps, timestamp=1700000000.25))
+        client.send(ImageMessage("IMAGE", pixels, geometry))
+        client.send(StringMessage("CMD_000001", "START_SEQUENCE"))
+        client.send(
+            StatusMessage("TARGET", StatusCode.CONFIG_ERROR, -5, "OUT_OF_REACH", "not reachable")
+        )
+        assert peer.wait_for_output(lambda lines: any("Status    :" in ln for ln in lines))
+        assert peer.wait_for_output(lambda lines: len(parse_printed_matrices(lines)) >= 1)
+    finally:
+        client.close()
+        peer.stop()
+    out = peer.output()
+    text = "\n".join(out)
+    # TRANSFORM: printed as RAS, the matrix navapp holds in LPS.
+    (printed,) = parse_printed_matrices(out)
+    np.testing.assert_allclose(printed, matrix_lps_to_ras(lps), atol=1e-5)
+    assert "Time stamp: 1700000000.250000000" in text
+    # IMAGE
+    assert "Device Name           : IMAGE" in text
+    assert "Scalar Type           : 5" in text
+    assert "Dimensions            : (64, 48, 1)" in text
+    m = re.search(r"Spacing\s+: \(([^)]*)\)", text)
+    np.testing.assert_allclose(
+        [float(v) for v in m.group(1).split(",")], [0.6, 0.8, 1.0], rtol=1e-6
+    )
+    assert "Sub-Volume dimensions : (64, 48, 1)" in text
+    assert "Sub-Volume offset     : (0, 0, 0)" in text
+    # STRING
+    assert "Encoding: 3; String: START_SEQUENCE" in text
+    # STATUS
+    assert " Code      : 10" in text
+    assert " SubCode   : -5" in text
+    assert " Error Name: OUT_OF_REACH" in text
+    assert " Status    : not reachable" in text
