@@ -34,7 +34,7 @@ ENTRY = np.array([5.0, -40.0, 25.0])
 
 def is_red(rgb: np.ndarray) -> np.ndarray:
     r, g, b = (rgb[..., c].astype(int) for c in range(3))
-    return (r > 200) & (g < 90) & (b < 90)
+    return (r > 200) & (g < 70) & (b < 70)
 
 
 @pytest.fixture

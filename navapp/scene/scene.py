@@ -302,13 +302,19 @@ class Scene:
     def _resize_view(self, name: str, size) -> None:
         view = self._view(name)
         view.set_size((int(size[0]), int(size[1])))
+        label = self._labels.get(name)
+        if label is not None:
+            label.GetTextProperty().SetFontSize(self._label_font_size(view.size[1]))
 
     @staticmethod
-    def _make_label(renderer, color) -> vtkTextActor:
+    def _label_font_size(view_height: int) -> int:
+        return int(max(9, min(16, round(view_height / 28))))
+
+    def _make_label(self, renderer, color) -> vtkTextActor:
         label = vtkTextActor()
         prop = label.GetTextProperty()
         prop.SetColor(*color)
-        prop.SetFontSize(14)
+        prop.SetFontSize(self._label_font_size(self._view_size[1]))
         prop.SetFontFamilyToArial()
         prop.BoldOn()
         label.SetPosition(6, 6)
