@@ -177,6 +177,37 @@ def _is_image(ds: Dataset) -> bool:
     return _ROWS in ds and _COLUMNS in ds
 
 
+# SOP classes that always carry an image: such a file without Rows/Columns was cut short
+# (pydicom returns the elements read before the end of a truncated file).
+_IMAGE_SOP_CLASSES = {
+    "1.2.840.10008.5.1.4.1.1.2",  # CT Image Storage
+    "1.2.840.10008.5.1.4.1.1.2.1",  # Enhanced CT
+    "1.2.840.10008.5.1.4.1.1.2.2",  # Legacy Converted Enhanced CT
+    "1.2.840.10008.5.1.4.1.1.4",  # MR Image Storage
+    "1.2.840.10008.5.1.4.1.1.4.1",  # Enhanced MR
+    "1.2.840.10008.5.1.4.1.1.4.3",  # Enhanced MR Color
+    "1.2.840.10008.5.1.4.1.1.4.4",  # Legacy Converted Enhanced MR
+    "1.2.840.10008.5.1.4.1.1.7",  # Secondary Capture
+    "1.2.840.10008.5.1.4.1.1.7.2",  # Multi-frame Grayscale Byte SC
+    "1.2.840.10008.5.1.4.1.1.7.3",  # Multi-frame Grayscale Word SC
+    "1.2.840.10008.5.1.4.1.1.128",  # PET
+    "1.2.840.10008.5.1.4.1.1.130",  # Enhanced PET
+}
+
+
+def _check_not_truncated(path: Path, ds: Dataset) -> None:
+    """Raise UnreadableFileError for a DICOM file that should hold an image but stops short."""
+    meta = getattr(ds, "file_meta", None)
+    sop_class = _raw_str(ds, 0x00080016) or (
+        str(meta.get("MediaStorageSOPClassUID", "")) if meta is not None else ""
+    )
+    if len(ds) == 0 or sop_class in _IMAGE_SOP_CLASSES:
+        raise UnreadableFileError(
+            f"{path}: incomplete DICOM file (no image attributes after {len(ds)} elements; "
+            "truncated?)"
+        )
+
+
 # Tags read on every file. They are parsed from pydicom's raw elements
 # (Dataset.get_item), which skips pydicom's per-element conversion machinery: that
 # conversion costs more than reading the file.
@@ -271,6 +302,7 @@ def _scan(files: list[Path], *, pixels: bool, reporter: ProgressReporter, strict
                 scan.non_dicom.append(path)
                 continue
             if not _is_image(ds):
+                _check_not_truncated(path, ds)
                 scan.non_image.append(path)
                 continue
             uid = _series_uid(path, ds)
@@ -917,6 +949,7 @@ def load_dicom_file(
     if ds is None:
         raise VolumeLoadError(f"{file_path}: not a DICOM file (no DICM preamble)")
     if not _is_image(ds):
+        _check_not_truncated(file_path, ds)
         raise VolumeLoadError(f"{file_path}: DICOM file without an image (no Rows/Columns)")
     _series_uid(file_path, ds)
     return _build(

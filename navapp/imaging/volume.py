@@ -80,8 +80,9 @@ class Volume:
             i = column, j = row, k = slice. Read-only.
         metadata: :class:`VolumeMetadata`.
 
-    Construction converts ``voxels`` to float32 (copying only when needed) and checks
-    that the affine is finite, invertible and has last row (0, 0, 0, 1).
+    Construction converts ``voxels`` to float32 (copying only when needed: a float32
+    C-contiguous array is shared, so the caller must not modify it afterwards) and
+    checks that the affine is finite, invertible and has last row (0, 0, 0, 1).
     """
 
     voxels: np.ndarray
@@ -95,11 +96,9 @@ class Volume:
             raise VolumeError(
                 f"voxels must be a non-empty 3D array (k, j, i), got shape {voxels.shape}"
             )
-        if voxels.dtype != np.float32 or not voxels.flags.c_contiguous:
-            voxels = np.ascontiguousarray(voxels, dtype=np.float32)
-        elif voxels.flags.writeable and voxels.base is not None:
-            # A view of someone else's writable buffer: copy so the volume stays immutable.
-            voxels = voxels.copy()
+        # A float32 C-contiguous array is shared, not copied (a loader hands over a
+        # 50 MB array); the volume keeps a read-only view of it.
+        voxels = np.ascontiguousarray(voxels, dtype=np.float32).view()
         affine = np.array(self.ijk_to_lps, dtype=np.float64)
         if affine.shape != (4, 4) or not np.all(np.isfinite(affine)):
             raise VolumeError(f"ijk_to_lps must be a finite 4x4 matrix, got shape {affine.shape}")
