@@ -321,7 +321,7 @@ def test_halt_mid_move(no_thread_leak, halt):
 def test_emergency_is_not_held_up_by_a_pending_request(no_thread_leak):
     """A request waiting on a silent peer does not delay EMERGENCY."""
     with IgtlServer("127.0.0.1", 0, stale_after_s=None) as silent:
-        link = RobotLink("127.0.0.1", silent.port, timeout_s=3.0)
+        link = RobotLink("127.0.0.1", silent.port, timeout_s=1.0)
         try:
             assert link.connect(5)
             done = threading.Event()
