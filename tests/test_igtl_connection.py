@@ -319,3 +319,47 @@ def test_stop_is_clean_with_connected_clients_and_waiters(no_thread_leak):
 def test_port_in_use_raises(server):
     with pytest.raises(OSError):
         IgtlServer(port=server.port).start()
+
+
+def test_queue_limit_drops_oldest_and_counts(no_thread_leak, caplog):
+    srv = IgtlServer(port=0, stale_after_s=None, max_queued=10).start()
+    client = IgtlClient(port=srv.port, stale_after_s=None)
+    try:
+        assert client.connect(TIMEOUT)
+        for i in range(25):
+            client.send(StringMessage("Q", str(i)))
+        assert wait_until(lambda: srv.stats.messages_received == 25)
+        assert srv.pending("Q") == 10
+        assert [srv.get_nowait("Q").text for _ in range(10)] == [str(i) for i in range(15, 25)]
+        assert srv.stats.queue_overflows == 15
+        assert "queue for 'Q' is full" in caplog.text
+    finally:
+        client.close()
+        srv.stop()
+
+
+def test_close_and_stop_from_listeners_do_not_deadlock(no_thread_leak):
+    srv = IgtlServer(port=0, stale_after_s=None).start()
+    client = IgtlClient(port=srv.port, stale_after_s=None)
+    closed = threading.Event()
+
+    def on_message(message, peer):
+        client.close()  # runs on the client's own reader thread
+        closed.set()
+
+    client.add_listener(on_message)
+    try:
+        assert client.connect(TIMEOUT)
+        assert wait_until(lambda: srv.clients)
+        srv.add_listener(lambda m, peer: srv.stop())
+        srv.send(StringMessage("BYE", "now"))
+        assert closed.wait(TIMEOUT)
+        assert wait_until(lambda: not client.is_connected)
+        other = IgtlClient(port=srv.port, stale_after_s=None, reconnect=False)
+        assert other.connect(TIMEOUT)
+        other.send(StringMessage("STOP", "please"))
+        assert wait_until(lambda: srv._accept_thread is None)
+        other.close()
+    finally:
+        client.close()
+        srv.stop()

@@ -165,8 +165,8 @@ def decode_header(header_bytes) -> Header:
     if len(header_bytes) != HEADER_SIZE:
         raise FramingError(f"header must be {HEADER_SIZE} bytes, got {len(header_bytes)}")
     version, type_raw, name_raw, ts, body_size, crc = _HEADER.unpack(header_bytes)
-    if version not in (1, 2, 3):
-        raise FramingError(f"header version {version} is not an OpenIGTLink version (1-3)")
+    if version not in (1, 2):
+        raise FramingError(f"header version {version} is not an OpenIGTLink header version (1, 2)")
     type_name = type_raw.split(b"\0", 1)[0]
     if (
         not type_name

@@ -325,9 +325,11 @@ class _Endpoint:
         with self._state_lock:
             if state is self._state:
                 return
-            self._state = state
+            previous, self._state = self._state, state
             listeners = self._state_listeners
-        log.info("%s: link %s", self.name, state.value)
+        quiet = {LinkState.DISCONNECTED, LinkState.CONNECTING}
+        level = logging.DEBUG if {previous, state} <= quiet else logging.INFO
+        log.log(level, "%s: link %s", self.name, state.value)
         for cb in listeners:
             try:
                 cb(state)
@@ -629,14 +631,16 @@ class IgtlServer(_Endpoint):
         self._stopping.set()
         with contextlib.suppress(OSError):
             self._wake_w.send(b"x")
-        self._accept_thread.join(timeout)
+        if self._accept_thread is not threading.current_thread():
+            self._accept_thread.join(timeout)
         with self._conns_lock:
             conns = list(self._conns.values())
             threads = list(self._threads.values())
         for c in conns:
             c.close("server stopping")
         for t in threads:
-            t.join(timeout)
+            if t is not threading.current_thread():  # stop() called from a listener
+                t.join(timeout)
         for s in (self._listen, self._wake_r, self._wake_w):
             with contextlib.suppress(OSError):
                 s.close()
@@ -873,7 +877,8 @@ class IgtlClient(_Endpoint):
         if conn is not None:
             conn.close("client closing")
         if self._thread is not None:
-            self._thread.join(timeout)
+            if self._thread is not threading.current_thread():  # close() from a listener
+                self._thread.join(timeout)
             self._thread = None
         self._set_state(LinkState.DISCONNECTED)
 
