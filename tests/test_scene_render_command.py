@@ -46,8 +46,11 @@ def test_render_demo_with_a_plan(tmp_path, capsys):
     image = read_png(out)
     assert image.shape == (240, 320, 3)
     # The slices go through the target, so its marker is at every slice view's centre.
-    boxes = {"axial": (0, 0, 160, 120), "sagittal": (0, 120, 160, 240),
-             "coronal": (160, 120, 320, 240)}  # fmt: skip
+    boxes = {
+        "axial": (0, 0, 160, 120),
+        "sagittal": (0, 120, 160, 240),
+        "coronal": (160, 120, 320, 240),
+    }
     for name, (x, y) in tile_centres(320, 240).items():
         np.testing.assert_allclose(red_centroid(image, *boxes[name]), [x, y], atol=1.0)
 

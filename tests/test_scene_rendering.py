@@ -89,8 +89,9 @@ def planned_scene(scene: Scene) -> Scene:
 def test_four_views_match_the_reference(released_scene, tmp_path):
     image = planned_scene(released_scene).compose_four_views((256, 256))
     assert image.shape == (256, 256, 3) and image.dtype == np.uint8
-    compare_to_reference(image, "four_views_phantom", REFERENCES, tolerance=2.0,
-                         output_dir=tmp_path)  # fmt: skip
+    compare_to_reference(
+        image, "four_views_phantom", REFERENCES, tolerance=2.0, output_dir=tmp_path
+    )
 
 
 def test_oblique_axial_slice_matches_the_reference(released_scene, tmp_path):
@@ -223,8 +224,9 @@ def test_live_frame_is_placed_at_its_patient_pose(released_scene):
         np.testing.assert_allclose((m @ in_plane)[:3], expected, atol=1e-9)
     prop = scene.frame.props()[0]
     bounds = np.array(prop.GetBounds()).reshape(3, 2)
-    corners = lps_to_ras(geometry.pixel_to_patient([[-0.5, -0.5], [39.5, -0.5], [-0.5, 29.5],
-                                                    [39.5, 29.5]]))  # fmt: skip
+    corners = lps_to_ras(
+        geometry.pixel_to_patient([[-0.5, -0.5], [39.5, -0.5], [-0.5, 29.5], [39.5, 29.5]])
+    )
     np.testing.assert_allclose(bounds[:, 0], corners.min(axis=0), atol=1e-6)
     np.testing.assert_allclose(bounds[:, 1], corners.max(axis=0), atol=1e-6)
     # And it is drawn: the 3D view is no longer only background.

@@ -152,11 +152,10 @@ def oriented_box_outline(corners: np.ndarray) -> vtkPolyData:
     for p in np.asarray(corners, dtype=np.float64):
         points.InsertNextPoint(*p.tolist())
     lines = vtkCellArray()
-    edges = [
-        (0, 1), (2, 3), (4, 5), (6, 7),  # along x
-        (0, 2), (1, 3), (4, 6), (5, 7),  # along y
-        (0, 4), (1, 5), (2, 6), (3, 7),  # along z
-    ]  # fmt: skip
+    along_x = [(0, 1), (2, 3), (4, 5), (6, 7)]
+    along_y = [(0, 2), (1, 3), (4, 6), (5, 7)]
+    along_z = [(0, 4), (1, 5), (2, 6), (3, 7)]
+    edges = along_x + along_y + along_z
     for a, b in edges:
         lines.InsertNextCell(2)
         lines.InsertCellPoint(a)
