@@ -331,6 +331,7 @@ class SimulatedScanner:
         self._next_index = 0
         self._instance = itertools.count(1)
         self.frames_sent = 0
+        self._last_report = clock()
         self._thread: threading.Thread | None = None
         self._running = False
 
@@ -505,6 +506,10 @@ class SimulatedScanner:
         if self._server.send(image) > 0:
             self._server.send(StringMessage(IMAGE_TIMESTAMP, f"{stamp:.6f}", timestamp=stamp))
         self.frames_sent += 1
+        now = self._clock()
+        if now - self._last_report >= 10.0:
+            log.info("scanner: %d frames sent so far", self.frames_sent)
+            self._last_report = now
 
     def _send(self, message, peer) -> None:
         try:

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navapp.geometry import LPS_RAS_FLIP, is_rigid
-from navapp.igtl.connection import IgtlServer
+from navapp.igtl.connection import IgtlServer, NotConnectedError
 from navapp.igtl.messages import StatusMessage, StringMessage, TransformMessage
 from navapp.robot.kinematics import (
     JointPath,
@@ -735,6 +735,8 @@ class VirtualRobot:
     def _reply(self, message, peer) -> None:
         try:
             self._server.send(_stamped(message), to=peer)
+        except NotConnectedError:
+            log.info("virtual robot: %s not sent, %s is gone", message.device_name, peer)
         except Exception:
             log.exception("virtual robot: reply %s failed", message.device_name)
 
