@@ -283,3 +283,16 @@ def test_osmesa_is_found_here_and_missing_osmesa_is_a_clear_error(monkeypatch):
             scene.render_to_array("axial")
     finally:
         scene.close()
+
+
+def test_clear_volume_leaves_the_actors(released_scene):
+    scene = released_scene
+    scene.set_volume(scene_phantom())
+    scene.target.update(TARGET)
+    scene.set_slice_point(TARGET)
+    scene.clear_volume()
+    assert scene.volume is None
+    image = scene.render_to_array("axial")
+    red = is_red(image)
+    assert red.any()
+    assert image[~red].max() < 60  # black background (and the anti-aliased disc edge)

@@ -160,6 +160,14 @@ class Scene:
         else:
             self.set_slice_point(self._point)
 
+    def clear_volume(self) -> None:
+        """Stop showing the volume (the actors stay)."""
+        self._check_open()
+        for view in self.views.values():
+            view.clear_volume()
+        self._volume = None
+        self._image = None
+
     def set_slice_point(self, ras) -> None:
         """Move the three slices through ``ras`` (3,) mm and centre the slice views on it."""
         p = np.asarray(ras, dtype=np.float64).reshape(-1)

@@ -100,8 +100,8 @@ class WindowLevel:
         lo, hi = (float(v) for v in np.percentile(sample, [0.5, 99.5]))
         if not hi > lo:
             lo, hi = float(sample.min()), float(sample.max())
-        if not hi > lo:
-            hi = lo + 1.0
+        if not hi > lo:  # a constant image shows mid-grey
+            lo, hi = lo - 0.5, hi + 0.5
         return cls(window=hi - lo, level=(hi + lo) / 2.0)
 
 
