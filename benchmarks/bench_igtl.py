@@ -267,6 +267,12 @@ def image_throughput_same_process(frames: int) -> dict:
     return {"frames_sent": frames, "frames_received": got, "seconds": dt, "fps": (got - 1) / dt}
 
 
+def median_trial(trials: list[dict]) -> dict:
+    """The trial with the median frame rate (all trials are kept in the JSON)."""
+    ordered = sorted(trials, key=lambda t: t["fps"])
+    return {**ordered[len(ordered) // 2], "trials": len(trials)}
+
+
 def crc_speed(repeats: int) -> dict:
     body = frame_pixels().tobytes()
     crc64(body)
@@ -283,6 +289,7 @@ def crc_speed(repeats: int) -> dict:
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--trials", type=int, default=3, help="image throughput trials (median)")
     ap.add_argument("--sender", choices=["navapp", "pyigtl"], help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--frames", type=int, default=400, help=argparse.SUPPRESS)
@@ -301,6 +308,7 @@ def main(argv: list[str]) -> int:
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
+            "load_average_at_start": os.getloadavg(),
         },
         "targets": {"round_trip_median_ms": 2.0, "image_fps": 200.0},
     }
@@ -310,12 +318,19 @@ def main(argv: list[str]) -> int:
         "pyigtl": pyigtl_round_trip(n_rt_py),
     }
     print("measuring image throughput ...", file=sys.stderr, flush=True)
+    trials: dict[str, list[dict]] = {"navapp": [], "pyigtl": [], "same": []}
+    for _ in range(args.trials):  # interleaved, so that machine load hits both alike
+        trials["navapp"].append(image_throughput_cross_process("navapp", frames))
+        trials["pyigtl"].append(image_throughput_cross_process("pyigtl", frames))
+        trials["same"].append(image_throughput_same_process(frames))
     results["image_cross_process"] = {
-        "navapp": image_throughput_cross_process("navapp", frames),
-        "pyigtl": image_throughput_cross_process("pyigtl", frames),
+        "navapp": median_trial(trials["navapp"]),
+        "pyigtl": median_trial(trials["pyigtl"]),
     }
-    results["image_same_process"] = {"navapp": image_throughput_same_process(frames)}
+    results["image_same_process"] = {"navapp": median_trial(trials["same"])}
+    results["image_trials"] = trials
     results["crc64"] = crc_speed(20 if args.quick else 50)
+    results["machine"]["load_average_at_end"] = os.getloadavg()
 
     rt, ic = results["round_trip"], results["image_cross_process"]
     same = results["image_same_process"]["navapp"]
@@ -332,7 +347,8 @@ def main(argv: list[str]) -> int:
         f"| command -> ack round trip, median (p95) | {rt['navapp']['median_ms']:.3f} ms "
         f"({rt['navapp']['p95_ms']:.3f}) | {rt['pyigtl']['median_ms']:.2f} ms "
         f"({rt['pyigtl']['p95_ms']:.2f}) | {rt_ratio:.0f}x faster | <= 2 ms |",
-        f"| 576x584 uint16 frames/s, sender in another process | {ic['navapp']['fps']:.0f} "
+        f"| 576x584 uint16 frames/s, sender in another process (median of {args.trials}) "
+        f"| {ic['navapp']['fps']:.0f} "
         f"({ic['navapp']['frames_received']}/{ic['navapp']['frames_sent']} frames) | "
         f"{ic['pyigtl']['fps']:.0f} ({ic['pyigtl']['frames_received']}/"
         f"{ic['pyigtl']['frames_sent']} frames) | {fps_ratio:.1f}x | >= 200 |",
@@ -341,6 +357,8 @@ def main(argv: list[str]) -> int:
         f"| CRC-64 of one frame (672,768 bytes) | {results['crc64']['median_ms']:.2f} ms, "
         f"{results['crc64']['mb_per_s']:.0f} MB/s | - | - | - |",
     ]
+    load = results["machine"]["load_average_at_start"][0]
+    lines.append(f"\n(load average {load:.1f} on {os.cpu_count()} CPUs when it started)")
     table = "\n".join(lines)
     print(table)
     results["table_markdown"] = table

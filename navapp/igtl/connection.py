@@ -531,8 +531,14 @@ class _Connection:
             return str(exc)
         finally:
             self.alive = False
-            with contextlib.suppress(OSError):
-                self.sock.close()
+            # Close under the send lock so that no sender is inside send() on this fd.
+            locked = self._send_lock.acquire(timeout=self.endpoint.send_timeout_s)
+            try:
+                with contextlib.suppress(OSError):
+                    self.sock.close()
+            finally:
+                if locked:
+                    self._send_lock.release()
 
     def close(self, reason: str = "closed") -> None:
         """Ask the reader loop to end (thread-safe; the reader closes the socket)."""
