@@ -365,9 +365,16 @@ class Session:
     def log(self) -> tuple[LogEntry, ...]:
         return self._values["log"]
 
-    def add_log(self, source: str, kind: str, text: str, code: int | None = None) -> LogEntry:
-        """Append a log line (timestamped now) and notify ``log`` subscribers with it."""
-        entry = LogEntry(time.time(), source, kind, text, code)
+    def add_log(
+        self,
+        source: str,
+        kind: str,
+        text: str,
+        code: int | None = None,
+        time_s: float | None = None,
+    ) -> LogEntry:
+        """Append a log line (at ``time_s``, default now) and notify ``log`` subscribers."""
+        entry = LogEntry(time.time() if time_s is None else float(time_s), source, kind, text, code)
         self._log.append(entry)
         self._set("log", tuple(self._log))
         return entry

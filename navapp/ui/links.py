@@ -1,0 +1,646 @@
+"""The window's link controllers: robot and scanner off the GUI thread, and the simulators.
+
+- :class:`RobotController` owns a :class:`navapp.robot.link.RobotLink`. Every
+  request (connect, workphase, calibration, target) runs on one serial worker
+  thread, because each waits for the acknowledgements the protocol promises; the
+  outcome comes back to the GUI thread and into the session (phase, verdict,
+  log). EMERGENCY does not queue behind anything: it is sent from its own short
+  thread at once. Position updates arrive on the link's reader thread and are
+  relayed to the GUI thread by a queued signal.
+- :class:`ScannerController` owns a :class:`navapp.scanner.ScannerLink` (frames in,
+  scan plane out), the same way.
+- :class:`Simulators` runs the virtual robot and the simulated scanner in-process
+  on loopback, so the app works with no hardware.
+
+Nothing here commands motion on its own: MOVE_TO_TARGET and MANUAL go out only
+from :meth:`RobotController.request_phase`, which the user's button calls.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from PySide6.QtCore import QObject, Signal, Slot
+
+from navapp.session import LinkState, LinkStatus
+from navapp.ui.workers import SerialExecutor
+
+if TYPE_CHECKING:  # pragma: no cover
+    from navapp.ui.main_window import MainWindow
+
+__all__ = ["LinkControllers", "RobotController", "ScannerController", "Simulators"]
+
+log = logging.getLogger(__name__)
+
+
+class _Relay(QObject):
+    """Carries callbacks from link threads to the GUI thread (queued signal)."""
+
+    call = Signal(object, object)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.call.connect(self._run)
+
+    @Slot(object, object)
+    def _run(self, fn, value) -> None:
+        try:
+            fn(value)
+        except Exception:
+            log.exception("GUI update from a link thread failed")
+
+    def post(self, fn, value=None) -> None:
+        self.call.emit(fn, value)
+
+
+class RobotController:
+    """The robot link of the window (see the module docstring)."""
+
+    CONNECT_TIMEOUT_S = 5.0
+
+    def __init__(self, window: MainWindow, relay: _Relay) -> None:
+        self.window = window
+        self.session = window.session
+        self.relay = relay
+        self.link: Any = None
+        self._executor: SerialExecutor | None = None
+        self._removers: list = []
+        self._emergency_threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------ connection
+    @property
+    def connected(self) -> bool:
+        return self.link is not None and self.session.robot_link.state is LinkState.CONNECTED
+
+    def _jobs(self) -> SerialExecutor:
+        if self._executor is None:
+            self._executor = SerialExecutor("robot-commands")
+        return self._executor
+
+    def connect_to(self, host: str, port: int) -> None:
+        """Connect (off the GUI thread); the link state shows in the session."""
+        from navapp.robot.link import RobotLink
+
+        if self.link is not None:
+            self.disconnect()
+        host = host or "127.0.0.1"
+        self.session.set_robot_link(LinkStatus(LinkState.CONNECTING, host, int(port)))
+        link = RobotLink(host, int(port), timeout_s=2.0, poll_rate_hz=5.0)
+        self.link = link
+        post = self.relay.post
+        self._removers = [
+            link.add_phase_listener(lambda phase: post(self._on_phase, (link, phase))),
+            link.add_position_listener(lambda pos: post(self._on_position, (link, pos))),
+            link.add_log_listener(lambda entry: post(self._on_log, (link, entry))),
+            link.add_state_listener(lambda state: post(self._on_state, (link, state))),
+        ]
+
+        def done(ok, error) -> None:
+            if link is not self.link:
+                return
+            if ok:
+                self.session.set_robot_link(LinkStatus(LinkState.CONNECTED, host, int(port)))
+                link.start_polling()  # position polls never move the robot
+            else:
+                reason = str(error) if error else "no answer"
+                self._drop_link()
+                self.session.set_robot_link(LinkStatus(LinkState.ERROR, host, int(port), reason))
+                self.window.show_error(
+                    "Robot link", f"Cannot connect to the robot at {host}:{port}: {reason}"
+                )
+
+        self._jobs().submit(lambda: link.connect(timeout=self.CONNECT_TIMEOUT_S), done)
+
+    def disconnect(self) -> None:
+        link = self.link
+        if link is None:
+            return
+        self._drop_link()
+        status = self.session.robot_link
+        self.session.set_robot_link(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
+        self._jobs().submit(link.close)
+
+    def _drop_link(self) -> None:
+        for remove in self._removers:
+            remove()
+        self._removers = []
+        link, self.link = self.link, None
+        if link is not None:
+            self._jobs().submit(link.close)
+
+    # ------------------------------------------------------------ link events (GUI thread)
+    def _on_phase(self, value) -> None:
+        link, phase = value
+        if link is self.link:
+            self.session.set_robot_phase(phase.value)
+
+    def _on_position(self, value) -> None:
+        link, position = value
+        if link is not self.link:
+            return
+        self.session.set_robot_position(position.pose_lps)
+        self.window.set_insertion_depth(position.insertion_depth_mm)
+
+    def _on_log(self, value) -> None:
+        link, entry = value
+        if link is self.link:
+            self.session.add_log("robot", entry.kind, entry.text, entry.code, time_s=entry.time_s)
+
+    def _on_state(self, value) -> None:
+        link, state = value
+        if link is not self.link:
+            return
+        current = self.session.robot_link
+        if current.state is LinkState.CONNECTING and state.value != "connected":
+            return  # the connect job decides
+        mapped = {
+            "connected": LinkState.CONNECTED,
+            "connecting": LinkState.CONNECTING,
+            "stale": LinkState.STALE,
+            "disconnected": LinkState.CONNECTING,  # the client reconnects by itself
+        }[state.value]
+        message = "reconnecting" if state.value == "disconnected" else ""
+        self.session.set_robot_link(LinkStatus(mapped, current.host, current.port, message))
+
+    # ------------------------------------------------------------ requests
+    def _require_link(self, what: str) -> bool:
+        if self.link is None or self.session.robot_link.state not in (
+            LinkState.CONNECTED,
+            LinkState.STALE,
+        ):
+            self.window.show_error(
+                what, "The robot controller is not connected (Main tab, OpenIGTLink)."
+            )
+            return False
+        return True
+
+    def request_phase(self, phase: str) -> None:
+        """A workphase button (the window has asked for MOVE_TO_TARGET's confirmation)."""
+        if phase == "EMERGENCY":
+            self.emergency()
+            return
+        if not self._require_link(phase):
+            return
+        link = self.link
+        if phase == "MOVE_TO_TARGET":
+            job = link.move_to_target
+        elif phase == "MANUAL":
+            job = link.manual
+        else:
+
+            def job():
+                return link.request_phase(phase)
+
+        self.session.add_log("app", "info", f"user requested {phase}")
+        self._jobs().submit(job, lambda outcome, error: self._phase_done(phase, outcome, error))
+
+    def _phase_done(self, phase: str, outcome, error) -> None:
+        if error is not None:
+            self.window.show_error(phase, f"{phase} failed: {error}")
+            return
+        if outcome.phase is not None:
+            self.session.set_robot_phase(outcome.phase.value)
+        if not outcome.accepted:
+            self.window.statusBar().showMessage(outcome.describe(), 8000)
+
+    def emergency(self) -> None:
+        """EMERGENCY at once, on its own thread (never behind a queued request)."""
+        self.session.add_log("app", "info", "EMERGENCY pressed")
+        link = self.link
+        if link is None:
+            self.window.statusBar().showMessage("EMERGENCY: no robot connected", 8000)
+            return
+
+        def send() -> None:
+            try:
+                outcome = link.emergency()
+            except Exception as exc:  # a broken link must not swallow the press silently
+                self.relay.post(
+                    lambda e: self.window.show_error("EMERGENCY", f"EMERGENCY failed: {e}"), exc
+                )
+                return
+            self.relay.post(lambda o: self._phase_done("EMERGENCY", o, None), outcome)
+
+        thread = threading.Thread(target=send, name="robot-emergency", daemon=True)
+        self._emergency_threads = [t for t in self._emergency_threads if t.is_alive()]
+        self._emergency_threads.append(thread)
+        thread.start()
+
+    def send_target(self, pose_lps: np.ndarray, enter_targeting: bool) -> None:
+        """TARGETING (when asked and not in it yet), then TGT_; the verdict goes to the session."""
+        if not self._require_link("Send to controller"):
+            return
+        link = self.link
+        pose = np.array(pose_lps, dtype=np.float64)
+        plan = self.session.plan
+
+        def job():
+            # Phases that move nothing: PLANNING (unless already there), then TARGETING.
+            if enter_targeting and link.phase.value != "TARGETING":
+                if link.phase.value != "PLANNING":
+                    planning = link.planning()
+                    if not planning.accepted:
+                        return planning
+                entered = link.targeting()
+                if not entered.accepted:
+                    return entered
+            return link.send_target(pose)
+
+        def done(outcome, error) -> None:
+            if error is not None:
+                self.window.show_error("Send to controller", str(error))
+                return
+            if outcome.command != "TGT":
+                self.window.show_error(
+                    "Send to controller",
+                    f"The robot did not enter {outcome.command}: {outcome.describe()}."
+                    + (" Calibrate it first (Robot Controller tab)." if outcome.code == 13 else ""),
+                )
+                return
+            if self.session.plan != plan and enter_targeting:
+                return  # the plan changed while the robot was answering
+            from navapp.planning import RobotVerdict
+
+            if outcome.timed_out:
+                self.window.show_error("Send to controller", outcome.describe())
+                return
+            verdict = RobotVerdict(
+                reachable=outcome.accepted,
+                reason="" if outcome.accepted else (outcome.message or f"code {outcome.code}"),
+                reachable_pose_lps=outcome.pose_lps,
+            )
+            self.session.set_robot_verdict(verdict)
+
+        self._jobs().submit(job, done)
+
+    def send_calibration(self, matrix_lps: np.ndarray) -> None:
+        """CALIBRATION (when not in it yet), then CLB_; accepted calibrations go to the session."""
+        if not self._require_link("Calibration"):
+            return
+        link = self.link
+        matrix = np.array(matrix_lps, dtype=np.float64)
+
+        def job():
+            if link.phase.value != "CALIBRATION":
+                entered = link.calibration()
+                if not entered.accepted:
+                    return entered
+            return link.send_calibration(matrix)
+
+        def done(outcome, error) -> None:
+            if error is not None:
+                self.window.show_error("Calibration", str(error))
+            elif outcome.command == "CLB" and outcome.accepted:
+                self.session.set_calibration(matrix)
+                self.window.statusBar().showMessage("Calibration accepted by the robot", 5000)
+            else:
+                self.window.show_error("Calibration", outcome.describe())
+
+        self._jobs().submit(job, done)
+
+    def wait_idle(self, timeout_s: float = 10.0) -> bool:
+        """True when no request is queued or running (for tests and the demo)."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while self._executor is not None and self._executor.busy:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        link = self.link
+        for remove in self._removers:
+            remove()
+        self._removers = []
+        self.link = None
+        for thread in self._emergency_threads:
+            thread.join(timeout_s)
+        self._emergency_threads = []
+        if self._executor is not None:
+            self._executor.shutdown(timeout_s)
+            self._executor = None
+        if link is not None:
+            link.close()
+
+
+class ScannerController:
+    """The scanner link of the window: frames in (drawn at their pose in 3D), scan plane and
+    START/STOP_SEQUENCE out, on a serial worker like the robot's."""
+
+    CONNECT_TIMEOUT_S = 5.0
+
+    def __init__(self, window: MainWindow, relay: _Relay) -> None:
+        self.window = window
+        self.session = window.session
+        self.relay = relay
+        self.link: Any = None
+        self.frames_received = 0
+        self._executor: SerialExecutor | None = None
+        self._removers: list = []
+
+    def _jobs(self) -> SerialExecutor:
+        if self._executor is None:
+            self._executor = SerialExecutor("scanner-commands")
+        return self._executor
+
+    @property
+    def connected(self) -> bool:
+        return self.link is not None and self.session.scanner_link.state is LinkState.CONNECTED
+
+    def connect_to(self, host: str, port: int) -> None:
+        from navapp.scanner import ScannerLink
+
+        if self.link is not None:
+            self.disconnect()
+        host = host or "127.0.0.1"
+        self.session.set_scanner_link(LinkStatus(LinkState.CONNECTING, host, int(port)))
+        link = ScannerLink(host, int(port))
+        self.link = link
+        post = self.relay.post
+        self._removers = [
+            link.add_frame_listener(lambda frame: post(self._on_frame, (link, frame))),
+            link.add_log_listener(lambda kind, text: post(self._on_log, (link, kind, text))),
+            link.add_state_listener(lambda state: post(self._on_state, (link, state))),
+        ]
+
+        def connect_and_start():
+            if not link.connect(timeout=self.CONNECT_TIMEOUT_S):
+                return False
+            link.start_up()
+            return True
+
+        def done(ok, error) -> None:
+            if link is not self.link:
+                return
+            if ok:
+                self.session.set_scanner_link(LinkStatus(LinkState.CONNECTED, host, int(port)))
+            else:
+                reason = str(error) if error else "no answer"
+                self._drop_link()
+                self.session.set_scanner_link(LinkStatus(LinkState.ERROR, host, int(port), reason))
+                self.window.show_error(
+                    "Scanner link", f"Cannot connect to the scanner at {host}:{port}: {reason}"
+                )
+
+        self._jobs().submit(connect_and_start, done)
+
+    def disconnect(self) -> None:
+        if self.link is None:
+            return
+        self._drop_link()
+        status = self.session.scanner_link
+        self.session.set_scanner_link(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
+
+    def _drop_link(self) -> None:
+        for remove in self._removers:
+            remove()
+        self._removers = []
+        link, self.link = self.link, None
+        if link is not None:
+            self._jobs().submit(link.close)
+
+    def _require_link(self, what: str) -> bool:
+        if not self.connected:
+            self.window.show_error(what, "The scanner is not connected (Main tab, OpenIGTLink).")
+            return False
+        return True
+
+    def start_sequence(self) -> None:
+        if self._require_link("Start sequence"):
+            link = self.link
+            self._jobs().submit(link.start_sequence, self._command_done)
+
+    def stop_sequence(self) -> None:
+        if self._require_link("Stop sequence"):
+            link = self.link
+            self._jobs().submit(link.stop_sequence, self._command_done)
+
+    def _command_done(self, outcome, error) -> None:
+        if error is not None:
+            self.window.show_error("Scanner", str(error))
+        elif not outcome.accepted:
+            self.window.show_error(
+                "Scanner", f"{outcome.command}: {outcome.status} {outcome.message}"
+            )
+
+    def send_plane_along_path(self) -> bool:
+        """PLANE_0 through the planned path: rows along entry -> target, centred on its middle."""
+        if not self._require_link("Scan plane"):
+            return False
+        plan = self.session.plan
+        if plan is None or plan.is_degenerate:
+            self.window.show_error("Scan plane", "Place a target and an entry point first.")
+            return False
+        from navapp.geometry import PlaneGeometry, orthonormal_frame
+
+        along = plan.direction_lps
+        across = orthonormal_frame(along)[:, 0]
+        centre = (plan.target_lps + plan.entry_lps) / 2.0
+        plane = PlaneGeometry.from_centre(centre, along, across, (1.0, 1.0), 256, 256)
+        sent = self.link.send_plane(plane, 0)
+        if not sent:
+            self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")
+        return sent
+
+    # ------------------------------------------------------------ link events (GUI thread)
+    def _on_frame(self, value) -> None:
+        link, frame = value
+        if link is not self.link:
+            return
+        self.frames_received += 1
+        scene = self.window.scene
+        scene.frame.update(frame)
+        scene.frame.set_visible(self.window._object_wanted.get("frame", True))
+        self.window.panes["3d"].request_render()
+        self.window.show_scanner_frames(self.frames_received)
+
+    def _on_log(self, value) -> None:
+        link, kind, text = value
+        if link is self.link:
+            self.session.add_log("scanner", kind, text)
+
+    def _on_state(self, value) -> None:
+        link, state = value
+        if link is not self.link:
+            return
+        current = self.session.scanner_link
+        if current.state is LinkState.CONNECTING and state.value != "connected":
+            return
+        mapped = {
+            "connected": LinkState.CONNECTED,
+            "connecting": LinkState.CONNECTING,
+            "stale": LinkState.STALE,
+            "disconnected": LinkState.CONNECTING,
+        }[state.value]
+        message = "reconnecting" if state.value == "disconnected" else ""
+        self.session.set_scanner_link(LinkStatus(mapped, current.host, current.port, message))
+
+    def wait_idle(self, timeout_s: float = 10.0) -> bool:
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while self._executor is not None and self._executor.busy:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        link = self.link
+        for remove in self._removers:
+            remove()
+        self._removers = []
+        self.link = None
+        if self._executor is not None:
+            self._executor.shutdown(timeout_s)
+            self._executor = None
+        if link is not None:
+            link.close()
+
+
+class Simulators:
+    """The virtual robot and the simulated scanner, in-process on loopback."""
+
+    def __init__(self, window: MainWindow, relay: _Relay) -> None:
+        self.window = window
+        self.relay = relay
+        self.robot: Any = None
+        self.scanner: Any = None
+
+    def _show(self) -> None:
+        self.window.simulated_tab.show_simulators(
+            self.robot.port if self.robot is not None else None,
+            self.scanner.port if self.scanner is not None else None,
+        )
+
+    def toggle_robot(self, port: int = 0, connect: bool = True) -> None:
+        if self.robot is None:
+            self.start_robot(port, connect)
+        else:
+            self.stop_robot()
+
+    def start_robot(self, port: int = 0, connect: bool = True) -> int:
+        """Start the virtual robot on 127.0.0.1 (port 0 = a free one); returns its port."""
+        from navapp.robot.virtual_robot import VirtualRobot
+
+        if self.robot is None:
+            self.robot = VirtualRobot("127.0.0.1", int(port)).start()
+            self.window.session.add_log(
+                "app", "info", f"virtual robot listening on 127.0.0.1:{self.robot.port}"
+            )
+        self._show()
+        if connect:
+            box = self.window.main_tab.robot_link
+            box.port.setValue(self.robot.port)
+            box.host.setText("127.0.0.1")
+            self.window.connect_robot("127.0.0.1", self.robot.port)
+        return self.robot.port
+
+    def stop_robot(self) -> None:
+        robot, self.robot = self.robot, None
+        if robot is None:
+            return
+        status = self.window.session.robot_link
+        if status.port == robot.port and status.state is not LinkState.DISCONNECTED:
+            self.window.disconnect_robot()
+        robot.stop()
+        self.window.session.add_log("app", "info", "virtual robot stopped")
+        self._show()
+
+    def insert_needle(self) -> None:
+        """Simulated insertion to the target (virtual robot, MOVE_TO_TARGET, aligned)."""
+        if self.robot is None:
+            self.window.show_error("Insert needle", "Start the virtual robot first.")
+            return
+        result = self.robot.insert_to_target()
+        if result.started:
+            self.window.session.add_log(
+                "app", "info", f"virtual needle insertion started ({result.duration_s:.1f} s)"
+            )
+        else:
+            self.window.show_error(
+                "Insert needle", f"The virtual robot cannot insert: {result.reason}"
+            )
+
+    def toggle_scanner(self, port: int = 0, connect: bool = True) -> None:
+        if self.scanner is None:
+            self.start_scanner(port, connect)
+        else:
+            self.stop_scanner()
+
+    def _needle(self):
+        robot = self.robot
+        return None if robot is None else robot.needle()
+
+    def start_scanner(self, port: int = 0, connect: bool = True) -> int | None:
+        """Start the simulated scanner on the loaded volume (it reslices at PLANE_0 and paints
+        the virtual robot's needle); returns its port, None without a volume."""
+        from navapp.scanner import SimulatedScanner
+
+        if self.scanner is None:
+            volume = self.window.session.volume
+            if volume is None:
+                self.window.show_error(
+                    "Simulated scanner", "Load a volume first: the simulated scanner reslices it."
+                )
+                return None
+            self.scanner = SimulatedScanner(
+                "127.0.0.1", int(port), volume=volume, rate_hz=2.0, needle_source=self._needle
+            ).start()
+            self.window.session.add_log(
+                "app", "info", f"simulated scanner listening on 127.0.0.1:{self.scanner.port}"
+            )
+        self._show()
+        if connect:
+            box = self.window.main_tab.scanner_link
+            box.port.setValue(self.scanner.port)
+            box.host.setText("127.0.0.1")
+            self.window.connect_scanner("127.0.0.1", self.scanner.port)
+        return self.scanner.port
+
+    def stop_scanner(self) -> None:
+        scanner, self.scanner = self.scanner, None
+        if scanner is None:
+            return
+        status = self.window.session.scanner_link
+        if status.port == scanner.port and status.state is not LinkState.DISCONNECTED:
+            self.window.disconnect_scanner()
+        scanner.stop()
+        self.window.session.add_log("app", "info", "simulated scanner stopped")
+        self._show()
+
+    def shutdown(self) -> None:
+        """Stop both simulators (their threads are joined)."""
+        if self.scanner is not None:
+            scanner, self.scanner = self.scanner, None
+            scanner.stop()
+        if self.robot is not None:
+            robot, self.robot = self.robot, None
+            robot.stop()
+
+
+class LinkControllers:
+    """The robot and scanner controllers and the simulators of one window."""
+
+    def __init__(self, window: MainWindow) -> None:
+        self.window = window
+        self.relay = _Relay()
+        self.robot = RobotController(window, self.relay)
+        self.scanner = ScannerController(window, self.relay)
+        self.simulators = Simulators(window, self.relay)
+
+    def toggle_virtual_robot(self, port: int, connect: bool) -> None:
+        self.simulators.toggle_robot(port, connect)
+
+    def toggle_simulated_scanner(self, port: int, connect: bool) -> None:
+        self.simulators.toggle_scanner(port, connect)
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        self.robot.shutdown(timeout_s)
+        self.scanner.shutdown(timeout_s)
+        self.simulators.shutdown()

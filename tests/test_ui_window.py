@@ -1,0 +1,329 @@
+"""The navigation window under pytest-qt (offscreen platform, OSMesa render windows).
+
+Real Qt widgets, real VTK rendering, the real virtual robot on loopback: clicks at
+computed pixel positions place the plan, the plan goes through Markups JSON and
+to the robot, EMERGENCY halts it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
+from PySide6.QtGui import QMouseEvent, QWheelEvent
+from PySide6.QtTest import QTest
+from PySide6.QtWidgets import QApplication
+
+from navapp.geometry import lps_to_ras, matrix_lps_to_ras
+from navapp.imaging import Volume, VolumeMetadata
+from navapp.planning import Plan, load_plan
+
+pytest.importorskip("vtkmodules.vtkRenderingOpenGL2")
+from navapp.scene import require_osmesa
+
+try:
+    require_osmesa()
+except Exception as exc:  # pragma: no cover - machines without libOSMesa
+    pytest.skip(f"offscreen rendering unavailable: {exc}", allow_module_level=True)
+
+from navapp.ui.main_window import MainWindow, read_matrix_file
+
+
+def make_volume() -> Volume:
+    """A 96 x 96 x 40 MR-like block (1 x 1 x 2 mm) with a bright ball off-centre, LPS."""
+    rng = np.random.default_rng(3)
+    k, j, i = np.mgrid[0:40, 0:96, 0:96]
+    ball = (i - 40) ** 2 + (j - 50) ** 2 + ((k - 20) * 2) ** 2 < 15**2
+    voxels = 200.0 + 600.0 * ball + rng.normal(0, 15, ball.shape)
+    return Volume.from_geometry(
+        voxels.astype(np.float32),
+        spacing=(1.0, 1.0, 2.0),
+        origin=(-48.0, -48.0, -40.0),
+        metadata=VolumeMetadata(series_description="test block", modality="MR"),
+    )
+
+
+def spin_until(qtbot, condition, timeout_ms: int = 10000) -> None:
+    qtbot.waitUntil(lambda: bool(condition()), timeout=timeout_ms)
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, no_thread_leak):
+    win = MainWindow(recent_path=tmp_path / "recent.json")
+    qtbot.addWidget(win)
+    win.resize(1280, 860)
+    win.show()
+    qtbot.waitExposed(win)
+    yield win
+    win.close()
+    assert win.scene.views["axial"].renderer.GetViewProps().GetNumberOfItems() == 0
+
+
+@pytest.fixture
+def loaded(window, qtbot):
+    window.session.set_volume(make_volume(), "test block")
+    qtbot.wait(20)
+    return window
+
+
+def click_at_ras(qtbot, window, view: str, ras) -> np.ndarray:
+    """Left-click where ``ras`` projects in a slice view; returns the display pixel."""
+    pane = window.panes[view]
+    window.panes[view].render_now()
+    xy, distance = window.scene.slice_view(view).ras_to_display(ras)
+    assert abs(distance) < 1e-6, "the point must lie on the view's plane"
+    pos = pane.display_point(*xy)
+    QTest.mouseClick(
+        pane.interactor, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, pos
+    )
+    return xy
+
+
+def test_clicks_place_target_and_entry_and_show_the_path(loaded, qtbot):
+    w = loaded
+    point = lps_to_ras(w.session.slice_point_lps)
+    target_ras = point + np.array([-12.0, 9.0, 0.0])  # on the axial plane through the slice point
+    entry_ras = point + np.array([-20.0, 0.0, -30.0])  # on the coronal plane
+    w.navigation_tab.mode_target.setChecked(True)
+    click_at_ras(qtbot, w, "axial", target_ras)
+    w.navigation_tab.mode_entry.setChecked(True)
+    click_at_ras(qtbot, w, "coronal", entry_ras)
+
+    plan = w.session.plan
+    assert plan is not None
+    pixel_mm = w.scene.slice_view("axial").pixel_spacing_mm
+    np.testing.assert_allclose(plan.target_ras, target_ras, atol=pixel_mm)
+    np.testing.assert_allclose(
+        plan.entry_ras, entry_ras, atol=w.scene.slice_view("coronal").pixel_spacing_mm
+    )
+    expected = float(np.linalg.norm(target_ras - entry_ras))
+    assert plan.length_mm == pytest.approx(expected, abs=2 * pixel_mm)
+    assert f"{plan.length_mm:.1f} mm" in w.navigation_tab.length_label.text()
+    # The Navigation tab's editors and transform show the same plan.
+    np.testing.assert_allclose(w.navigation_tab.target_editor.ras(), plan.target_ras, atol=0.06)
+    shown = w.navigation_tab.transform.matrix()
+    np.testing.assert_allclose(shown[:3, 3], plan.target_ras, atol=0.06)
+    # The scene draws the markers and the path where the plan says.
+    np.testing.assert_allclose(w.scene.target.position, plan.target_ras)
+    assert w.scene.trajectory.visible
+    # The red target marker is drawn at its pixel in the axial view.
+    rgb = w.panes["axial"].to_array()
+    x, y = (round(v) for v in w.scene.slice_view("axial").ras_to_display(plan.target_ras)[0])
+    patch = rgb[y - 4 : y + 5, x - 4 : x + 5].astype(int)
+    red = (patch[..., 0] > 150) & (patch[..., 1] < 80) & (patch[..., 2] < 80)
+    assert red.sum() >= 10, patch
+    far = rgb[y - 4 : y + 5, x + 30 : x + 39].astype(int)  # 30 px away: no marker
+    assert not ((far[..., 0] > 150) & (far[..., 1] < 80)).any()
+
+
+def test_keyboard_places_points_under_the_cursor(loaded, qtbot):
+    w = loaded
+    pane = w.panes["sagittal"]
+    pane.render_now()
+    point = lps_to_ras(w.session.slice_point_lps)
+    wanted = point + np.array([0.0, 10.0, -14.0])
+    xy, _ = w.scene.slice_view("sagittal").ras_to_display(wanted)
+    move_mouse(pane.interactor, pane.display_point(*xy))
+    assert w._hover is not None and w._hover[0] == "sagittal"
+    assert "cursor R" in w.status_cursor.text()
+    QTest.keyClick(w, Qt.Key.Key_T)
+    np.testing.assert_allclose(
+        lps_to_ras(w.session.target_lps),
+        wanted,
+        atol=w.scene.slice_view("sagittal").pixel_spacing_mm,
+    )
+    QTest.keyClick(w, Qt.Key.Key_E)
+    np.testing.assert_allclose(w.session.entry_lps, w.session.target_lps)
+    # A zero-length path is a warning, and the send button stays disabled.
+    assert "apart" in w.navigation_tab.warnings_label.text()
+    assert not w.navigation_tab.send_button.isEnabled()
+
+
+def test_slice_controls_and_wheel_move_the_slices(loaded, qtbot):
+    w = loaded
+    before = w.session.slice_point_lps.copy()
+    w.main_tab.slice_axes["axial"].spin.setValue(float(lps_to_ras(before)[2] + 6.0))
+    assert w.session.slice_point_lps[2] == pytest.approx(before[2] + 6.0)
+    np.testing.assert_allclose(w.scene.slice_point, lps_to_ras(w.session.slice_point_lps))
+    pane = w.panes["axial"]
+    pos = QPoint(pane.interactor.width() // 2, pane.interactor.height() // 2)
+    event = QWheelEvent(
+        QPointF(pos),
+        QPointF(pane.interactor.mapToGlobal(pos)),
+        QPoint(0, 0),
+        QPoint(0, 120),
+        Qt.MouseButton.NoButton,
+        Qt.KeyboardModifier.NoModifier,
+        Qt.ScrollPhase.NoScrollPhase,
+        False,
+    )
+    QApplication_send(pane.interactor, event)
+    assert w.session.slice_point_lps[2] == pytest.approx(
+        before[2] + 6.0 + 1.0
+    )  # one 1 mm step up (S)
+    assert w.main_tab.slice_axes["axial"].value() == pytest.approx(
+        lps_to_ras(w.session.slice_point_lps)[2], abs=0.05
+    )
+    # Placing with "nothing" moves the other slices to the clicked point.
+    w.navigation_tab.mode_none.setChecked(True)
+    point = lps_to_ras(w.session.slice_point_lps) + np.array([5.0, -7.0, 0.0])
+    click_at_ras(qtbot, w, "axial", point)
+    np.testing.assert_allclose(lps_to_ras(w.session.slice_point_lps), point, atol=1.0)
+
+
+def QApplication_send(widget, event) -> None:
+    QApplication.sendEvent(widget, event)
+
+
+def move_mouse(widget, pos: QPoint) -> None:
+    """A mouse-move event (QTest.mouseMove only moves the cursor on the offscreen platform)."""
+    event = QMouseEvent(
+        QEvent.Type.MouseMove,
+        QPointF(pos),
+        QPointF(widget.mapToGlobal(pos)),
+        Qt.MouseButton.NoButton,
+        Qt.MouseButton.NoButton,
+        Qt.KeyboardModifier.NoModifier,
+    )
+    QApplication.sendEvent(widget, event)
+
+
+def test_plan_round_trip_through_markups_json(loaded, qtbot, tmp_path, monkeypatch):
+    w = loaded
+    w.session.set_plan(Plan.from_ras([-10.5, 20.25, 3.0], [-20.0, 18.0, -40.0]))
+    path = tmp_path / "plan.mrk.json"
+    monkeypatch.setattr(w, "ask_save_path", lambda *args: str(path))
+    w.action_save_plan.trigger()
+    doc = json.loads(path.read_text())
+    assert doc["markups"][0]["coordinateSystem"] == "LPS"
+    assert [p["label"] for p in doc["markups"][0]["controlPoints"]] == ["Target", "Entry"]
+    saved = w.session.plan
+    w.navigation_tab.clear_button.click()
+    assert w.session.plan is None
+    monkeypatch.setattr(w, "ask_open_path", lambda *args: str(path))
+    w.action_load_plan.trigger()
+    assert w.session.plan == saved == load_plan(path)
+    # A broken file is an error message naming the field, not a traceback.
+    doc["markups"][0]["controlPoints"][0]["position"] = [1, "x"]
+    path.write_text(json.dumps(doc))
+    w.action_load_plan.trigger()
+    assert "controlPoints[0].position" in w.last_error
+    assert w.session.plan == saved
+
+
+def test_plan_outside_the_volume_warns(loaded):
+    w = loaded
+    w.session.set_plan(Plan.from_ras([0, 0, 0], [0, 0, -200.0]))
+    assert "outside the loaded volume" in w.navigation_tab.warnings_label.text()
+
+
+def robot_setup(w, qtbot):
+    """Start the in-process virtual robot from the Simulated tab and calibrate it."""
+    w.simulated_tab.robot_button.click()
+    spin_until(qtbot, lambda: w.session.robot_link.state.value == "connected")
+    robot = w.links.simulators.robot
+    assert w.session.robot_link.port == robot.port
+    w.robot_tab.phase_buttons["START_UP"].click()
+    spin_until(qtbot, lambda: w.session.robot_phase == "START_UP")
+    plan = w.session.plan
+    calibration = np.eye(4)
+    calibration[:3, 3] = plan.target_ras - np.array(
+        [0.0, 0.0, 100.0]
+    )  # base plane 100 mm below the target
+    w.robot_tab.calibration.set_matrix(calibration)
+    w.robot_tab.calibration_send.click()
+    spin_until(qtbot, lambda: w.session.calibration_lps is not None)
+    np.testing.assert_allclose(matrix_lps_to_ras(w.session.calibration_lps), calibration)
+    return robot
+
+
+def test_send_plan_to_virtual_robot_move_and_emergency(loaded, qtbot, monkeypatch):
+    w = loaded
+    centre = lps_to_ras(w.session.volume.center_lps)
+    w.session.set_plan(Plan.from_ras(centre, centre + np.array([-6.0, 0.0, -50.0])))
+    robot = robot_setup(w, qtbot)
+    assert w.navigation_tab.send_button.isEnabled()
+    w.navigation_tab.send_button.click()
+    spin_until(qtbot, lambda: w.session.robot_verdict is not None)
+    verdict = w.session.robot_verdict
+    assert verdict.reachable, verdict
+    np.testing.assert_allclose(verdict.reachable_pose_lps[:3, 3], w.session.target_lps, atol=1e-3)
+    assert w.session.robot_phase == "TARGETING"
+    assert "Reachable" in w.navigation_tab.verdict_label.text()
+    received = [m.device_name for m in robot.received()]
+    assert any(name.startswith("TGT_") for name in received)
+
+    # MOVE_TO_TARGET asks first; "No" sends nothing.
+    asked = []
+    monkeypatch.setattr(w, "confirm", lambda title, text: asked.append(text) or False)
+    w.robot_tab.phase_buttons["MOVE_TO_TARGET"].click()
+    assert asked and w.session.robot_phase == "TARGETING"
+    assert not any(
+        m.device_name.startswith("CMD_") and getattr(m, "text", "") == "MOVE_TO_TARGET"
+        for m in robot.received()
+    )
+    monkeypatch.setattr(w, "confirm", lambda title, text: True)
+    w.robot_tab.phase_buttons["MOVE_TO_TARGET"].click()
+    spin_until(qtbot, lambda: w.session.robot_phase == "MOVE_TO_TARGET")
+    spin_until(qtbot, lambda: robot.snapshot().moving)
+    spin_until(qtbot, lambda: w.session.robot_position_lps is not None)
+
+    # EMERGENCY from another tab: the robot halts at once and the phase changes.
+    w.tabs.setCurrentIndex(0)
+    assert w.emergency_button.isVisible()
+    w.emergency_button.click()
+    spin_until(qtbot, lambda: w.session.robot_phase == "EMERGENCY")
+    snap = robot.snapshot()
+    assert snap.phase.value == "EMERGENCY" and not snap.moving and not snap.motors_enabled
+    assert "EMERGENCY" in w.status_robot.text()
+    kinds = [(e.kind, e.text) for e in w.session.log]
+    assert any(k == "ack" and "EMERGENCY accepted" in t for k, t in kinds)
+    # The log table shows commands and acknowledgements.
+    assert w.robot_tab.log_table.rowCount() >= 8
+
+
+def test_unreachable_target_is_refused_with_the_reason(loaded, qtbot):
+    w = loaded
+    centre = lps_to_ras(w.session.volume.center_lps)
+    w.session.set_plan(Plan.from_ras(centre, centre + np.array([0.0, 0.0, -50.0])))
+    robot_setup(w, qtbot)
+    # Now a plan whose direction the guide cannot tilt to (80 degrees off the insertion axis).
+    w.session.set_plan(Plan.from_ras(centre, centre + np.array([-30.0, 0.0, -6.0])))
+    w.navigation_tab.send_button.click()
+    spin_until(qtbot, lambda: w.session.robot_verdict is not None)
+    assert not w.session.robot_verdict.reachable
+    assert "Refused" in w.navigation_tab.verdict_label.text()
+    assert [x.code for x in w.session.plan_warnings()] == ["unreachable"]
+    assert "cannot reach" in w.navigation_tab.warnings_label.text()
+
+
+def test_escape_key_is_emergency_and_without_robot_it_says_so(window, qtbot):
+    QTest.keyClick(window, Qt.Key.Key_Escape)
+    assert "EMERGENCY" in window.statusBar().currentMessage()
+    assert window.session.log[-1].text == "EMERGENCY pressed"
+
+
+def test_unload_and_layouts(loaded, qtbot):
+    w = loaded
+    for name in ("3D only", "Axial only", "3D and axial", "Four-up"):
+        w.layout_actions[name].trigger()
+        assert w.layout_name == name
+    assert w.panes["coronal"].isVisible()
+    w.main_tab.unload_button.click()
+    assert w.session.volume is None
+    assert "no volume" in w.status_volume.text()
+    assert not w.scene.views["axial"].image_prop.GetVisibility()
+
+
+def test_read_matrix_file(tmp_path):
+    path = tmp_path / "m.txt"
+    path.write_text("1 0 0 10\n0 1 0 20\n0 0 1 30\n0 0 0 1\n")
+    m = read_matrix_file(path)
+    assert m[0, 3] == 10 and m[2, 3] == 30
+    path.write_text("1 2 3")
+    from navapp.errors import InputError
+
+    with pytest.raises(InputError, match="16 numbers"):
+        read_matrix_file(path)
