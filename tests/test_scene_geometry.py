@@ -169,3 +169,24 @@ def test_straight_and_curved_needles():
         needle_curve([0, 0, 0], [0, 0, 1], 10.0, radius_mm=50.0)
     with pytest.raises(GeometryError):
         needle_curve([0, 0, 0], [0, 0, 0], 10.0)
+
+
+def test_slice_point_without_recentring_keeps_the_view_in_place():
+    view = SliceView("axial", size=(100, 100))
+    view.set_field_of_view(100.0)  # 1 mm per pixel
+    view.set_slice_point([10.0, 20.0, 30.0])
+    before = view.ras_to_display([0.0, 0.0, 30.0])[0]
+    view.set_slice_point([-40.0, 5.0, 12.0], recentre=False)
+    np.testing.assert_allclose(view.slice_point, [-40.0, 5.0, 12.0])
+    np.testing.assert_allclose(view.view_centre, [10.0, 20.0, 12.0])  # followed the normal only
+    xy, distance = view.ras_to_display([-40.0, 5.0, 12.0])
+    assert distance == pytest.approx(0.0)
+    np.testing.assert_allclose(view.ras_to_display([0.0, 0.0, 12.0])[0], before)
+    view.pan(10.0, 0.0)  # the picture moves 10 px right
+    np.testing.assert_allclose(
+        view.ras_to_display([-40.0, 5.0, 12.0])[0], xy + np.array([10.0, 0.0])
+    )
+    view.zoom(2.0)
+    assert view.pixel_spacing_mm == pytest.approx(0.5)
+    view.set_view_centre([-40.0, 5.0, 99.0])  # projected onto the plane
+    np.testing.assert_allclose(view.view_centre, [-40.0, 5.0, 12.0])

@@ -168,14 +168,18 @@ class Scene:
         self._volume = None
         self._image = None
 
-    def set_slice_point(self, ras) -> None:
-        """Move the three slices through ``ras`` (3,) mm and centre the slice views on it."""
+    def set_slice_point(self, ras, recentre: bool = True) -> None:
+        """Move the three slices through ``ras`` (3,) mm; with ``recentre`` (default)
+        centre the slice views on it, else keep their in-plane position."""
         p = np.asarray(ras, dtype=np.float64).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise GeometryError(f"slice point must be 3 finite RAS numbers, got {ras!r}")
         self._point = p.copy()
-        for view in self.views.values():
-            view.set_slice_point(p)
+        for name, view in self.views.items():
+            if name == "3d":
+                view.set_slice_point(p)
+            else:
+                view.set_slice_point(p, recentre=recentre)
         self._update_labels()
 
     def set_window_level(self, window: float, level: float) -> None:

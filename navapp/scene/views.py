@@ -14,7 +14,8 @@ Slice views are oriented as in 3D Slicer:
 
 A slice view reslices the volume (``vtkImageReslice``, linear interpolation, in
 patient space) on exactly its pixel grid: one reslice sample per screen pixel,
-centred on the slice point, so the slice point is drawn at the view centre.
+centred on the view centre, which by default is the slice point (so the slice
+point is drawn at the centre of the view; see :meth:`SliceView.set_slice_point`).
 
 Display coordinates used by :meth:`SliceView.display_to_ras` and
 :meth:`SliceView.ras_to_display` are those of the rendered (H, W, 3) array:
@@ -153,7 +154,8 @@ class SliceView:
         self.overlay.InteractiveOff()
         self.overlay.SetActiveCamera(self.renderer.GetActiveCamera())
         self._axes = orientation.axes()
-        self._point = np.zeros(3)
+        self._centre = np.zeros(3)  # RAS at the view centre, always on the plane
+        self._slice_point = np.zeros(3)
         self._size = (1, 1)
         self._field_of_view_mm = 250.0
         self._slab_mm = float(slab_mm)
@@ -192,8 +194,13 @@ class SliceView:
 
     @property
     def slice_point(self) -> np.ndarray:
-        """(3,) RAS point the slice passes through and the view is centred on."""
-        return self._point.copy()
+        """(3,) RAS point the slice was last set through (:meth:`set_slice_point`)."""
+        return self._slice_point.copy()
+
+    @property
+    def view_centre(self) -> np.ndarray:
+        """(3,) RAS point on the plane drawn at the centre of the view."""
+        return self._centre.copy()
 
     @property
     def axes(self) -> np.ndarray:
@@ -235,10 +242,10 @@ class SliceView:
         return self._image_property
 
     def plane_to_ras(self) -> np.ndarray:
-        """4x4 from plane mm (u right, v up, w towards the viewer; 0 at the slice point) to RAS."""
+        """4x4 from plane mm (u right, v up, w towards the viewer; 0 at the view centre) to RAS."""
         m = np.eye(4)
         m[:3, :3] = self._axes
-        m[:3, 3] = self._point
+        m[:3, 3] = self._centre
         return m
 
     # ------------------------------------------------------------ set-up
@@ -254,17 +261,50 @@ class SliceView:
         self._geometry = None
         self._image.VisibilityOff()
 
-    def set_slice_point(self, ras) -> None:
-        """Move the plane through ``ras`` (3,) and centre the view on it."""
+    def set_slice_point(self, ras, recentre: bool = True) -> None:
+        """Move the plane through ``ras`` (3,) mm.
+
+        With ``recentre`` (default) the view is centred on ``ras``; without, the view
+        keeps its in-plane position (as 3D Slicer does when another view is clicked)
+        and only follows the plane along its normal.
+        """
         p = np.asarray(ras, dtype=np.float64).reshape(-1)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise GeometryError(f"slice point must be 3 finite RAS numbers, got {ras!r}")
-        self._point = p
+        self._slice_point = p.copy()
+        if recentre:
+            self._centre = p.copy()
+        else:
+            n = self._axes[:, 2]
+            self._centre = self._centre + float(np.dot(p - self._centre, n)) * n
         self._update_pipeline()
 
+    def set_view_centre(self, ras) -> None:
+        """Pan so that ``ras`` projected onto the plane is at the view centre."""
+        p = np.asarray(ras, dtype=np.float64).reshape(3)
+        n = self._axes[:, 2]
+        self._centre = p - float(np.dot(p - self._slice_point, n)) * n
+        self._update_pipeline()
+
+    def pan(self, dx_px: float, dy_px: float) -> None:
+        """Move the picture by (dx, dy) display pixels (x right, y down)."""
+        s = self.pixel_spacing_mm
+        self._centre = (
+            self._centre - float(dx_px) * s * self._axes[:, 0] + float(dy_px) * s * self._axes[:, 1]
+        )
+        self._update_pipeline()
+
+    def zoom(self, factor: float) -> None:
+        """Magnify by ``factor`` (> 1 zooms in) about the view centre."""
+        if not factor > 0:
+            raise ValueError(f"zoom factor must be positive, got {factor!r}")
+        self.set_field_of_view(self._field_of_view_mm / float(factor))
+
     def set_orientation(self, orientation: SliceOrientation) -> None:
-        """Change the screen axes (e.g. an oblique view along a trajectory)."""
+        """Change the screen axes (e.g. an oblique view along a trajectory); the new
+        plane passes through the slice point, centred on it."""
         self._axes = orientation.axes()
+        self._centre = self._slice_point.copy()
         self._update_pipeline()
 
     def set_size(self, size: tuple[int, int]) -> None:
@@ -289,15 +329,16 @@ class SliceView:
         self._update_camera()
 
     def fit_to_volume(self) -> None:
-        """Zoom so that the whole volume fits the view (5 % margin)."""
+        """Zoom so that the whole volume fits the view around its current centre
+        (5 % margin)."""
         if self._geometry is None:
             return
-        corners = self._geometry.corners_ras()
+        corners = self._geometry.corners_ras() - self._centre
         u = corners @ self._axes[:, 0]
         v = corners @ self._axes[:, 1]
         width, height = self._size
-        extent_u = float(u.max() - u.min())
-        extent_v = float(v.max() - v.min())
+        extent_u = 2.0 * float(np.abs(u).max())
+        extent_v = 2.0 * float(np.abs(v).max())
         self.set_field_of_view(1.05 * max(extent_v, extent_u * height / width, 1.0))
 
     # ------------------------------------------------------------ geometry
@@ -307,12 +348,12 @@ class SliceView:
         s = self.pixel_spacing_mm
         u = (float(x) - (width - 1) / 2.0) * s
         v = ((height - 1) / 2.0 - float(y)) * s
-        return self._point + u * self._axes[:, 0] + v * self._axes[:, 1]
+        return self._centre + u * self._axes[:, 0] + v * self._axes[:, 1]
 
     def ras_to_display(self, ras) -> tuple[np.ndarray, float]:
         """Display (x, y) (2,) of the projection of ``ras`` and its signed distance (mm)
         from the plane (positive towards the viewer)."""
-        p = np.asarray(ras, dtype=np.float64).reshape(3) - self._point
+        p = np.asarray(ras, dtype=np.float64).reshape(3) - self._centre
         u, v, w = (float(c) for c in p @ self._axes)
         width, height = self._size
         s = self.pixel_spacing_mm
@@ -338,7 +379,7 @@ class SliceView:
 
     def _update_camera(self) -> None:
         camera = self.renderer.GetActiveCamera()
-        focal = self._point
+        focal = self._centre
         position = focal + self.CAMERA_DISTANCE_MM * self._axes[:, 2]
         camera.SetFocalPoint(*focal.tolist())
         camera.SetPosition(*position.tolist())
