@@ -42,6 +42,7 @@ for every voxel, and the warnings say so.
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -54,6 +55,7 @@ from pydicom.dataset import Dataset
 from pydicom.errors import InvalidDicomError
 from pydicom.multival import MultiValue
 
+from navapp.imaging.dicom_native import NativeHeader, read_native_header
 from navapp.imaging.errors import (
     DicomSeriesError,
     UnreadableFileError,
@@ -70,6 +72,9 @@ __all__ = [
     "load_dicom_folder",
     "scan_dicom_folder",
 ]
+
+#: What a file read gives: the fast raw header, or a pydicom Dataset.
+Header = NativeHeader | Dataset
 
 _NATIVE_LITTLE_ENDIAN = {"1.2.840.10008.1.2", "1.2.840.10008.1.2.1"}
 _ORIENTATION_TOLERANCE = 1e-4  # on unit direction components
@@ -131,7 +136,7 @@ class _Frame:
     """One 2D image of a series, with its geometry (LPS mm) and rescale."""
 
     path: str
-    dataset: Dataset
+    dataset: Header
     frame_index: int  # index in a multi-frame file, 0 for single-frame
     number_of_frames: int
     sop_uid: str
@@ -163,17 +168,40 @@ def _list_files(folder: Path) -> list[Path]:
     return files
 
 
-def _read(path: Path, *, pixels: bool) -> Dataset | None:
-    """Read one file; None when it is not DICOM; UnreadableFileError when it is broken."""
+def _read(path: Path, *, pixels: bool) -> Header | None:
+    """Read one file once; None when it is not DICOM; UnreadableFileError when it is broken.
+
+    Uncompressed single-frame little-endian images get a :class:`NativeHeader` (fast,
+    see :mod:`navapp.imaging.dicom_native`); everything else a pydicom Dataset parsed
+    from the same bytes.
+    """
     try:
-        return pydicom.dcmread(path, stop_before_pixels=not pixels)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise UnreadableFileError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    native = read_native_header(path, data)
+    if native is not None:
+        return native
+    try:
+        return pydicom.dcmread(io.BytesIO(data), stop_before_pixels=not pixels)
     except InvalidDicomError:
         return None
     except (OSError, EOFError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise UnreadableFileError(f"{path}: unreadable DICOM file ({exc})") from exc
 
 
-def _is_image(ds: Dataset) -> bool:
+def _pydicom_dataset(header: Header, *, pixels: bool = False) -> Dataset:
+    """The pydicom Dataset of a header (parsed from its bytes for a NativeHeader)."""
+    if not isinstance(header, NativeHeader):
+        return header
+    if pixels:
+        return pydicom.dcmread(io.BytesIO(header.data))
+    if header.dataset is None:
+        header.dataset = pydicom.dcmread(io.BytesIO(header.data), stop_before_pixels=True)
+    return header.dataset
+
+
+def _is_image(ds: Header) -> bool:
     return _ROWS in ds and _COLUMNS in ds
 
 
@@ -214,6 +242,8 @@ def _check_not_truncated(path: Path, ds: Dataset) -> None:
 _SOP_INSTANCE_UID = 0x00080018
 _MODALITY = 0x00080060
 _SERIES_INSTANCE_UID = 0x0020000E
+_SERIES_NUMBER = 0x00200011
+_PHOTOMETRIC = 0x00280004
 _IMAGE_POSITION = 0x00200032
 _IMAGE_ORIENTATION = 0x00200037
 _SLICE_THICKNESS = 0x00180050
@@ -233,8 +263,14 @@ _SHARED_GROUPS = 0x52009229
 _PIXEL_DATA = 0x7FE00010
 
 
-def _raw_text(ds: Dataset, tag: int) -> list[str] | None:
+def _raw_text(ds: Header, tag: int) -> list[str] | None:
     """Backslash-separated ASCII values (DS, IS, UI, CS) of ``tag``; None when absent/empty."""
+    if isinstance(ds, NativeHeader):
+        raw = ds.elements.get(tag)
+        if not raw:
+            return None
+        text = raw.decode("latin-1").strip(" \x00")
+        return [v.strip(" \x00") for v in text.split("\\")] if text else None
     elem = ds.get_item(tag)
     if elem is None:
         return None
@@ -252,13 +288,16 @@ def _raw_text(ds: Dataset, tag: int) -> list[str] | None:
     return [str(value)]
 
 
-def _raw_str(ds: Dataset, tag: int) -> str:
+def _raw_str(ds: Header, tag: int) -> str:
     values = _raw_text(ds, tag)
     return "\\".join(values) if values else ""
 
 
-def _raw_uint(ds: Dataset, tag: int, default: int | None = None) -> int | None:
+def _raw_uint(ds: Header, tag: int, default: int | None = None) -> int | None:
     """An unsigned short (US) element such as Rows; ``default`` when absent."""
+    if isinstance(ds, NativeHeader):
+        raw = ds.elements.get(tag)
+        return int.from_bytes(raw[:2], "little") if raw and len(raw) >= 2 else default
     elem = ds.get_item(tag)
     if elem is None:
         return default
@@ -271,12 +310,13 @@ def _raw_uint(ds: Dataset, tag: int, default: int | None = None) -> int | None:
     return default if value is None or value == "" else int(value)
 
 
-def _text(ds: Dataset, keyword: str) -> str:
-    value = ds.get(keyword, "")
+def _text(ds: Header, keyword: str) -> str:
+    """A tag's value as text, decoded by pydicom (character sets, person names)."""
+    value = _pydicom_dataset(ds).get(keyword, "")
     return "" if value is None else str(value).strip()
 
 
-def _series_uid(path: Path, ds: Dataset) -> str:
+def _series_uid(path: Path, ds: Header) -> str:
     uid = _raw_str(ds, _SERIES_INSTANCE_UID)
     if not uid:
         raise UnreadableFileError(f"{path}: DICOM image without SeriesInstanceUID (0020,000E)")
@@ -285,7 +325,7 @@ def _series_uid(path: Path, ds: Dataset) -> str:
 
 @dataclass
 class _RawScan:
-    by_series: dict[str, list[tuple[Path, Dataset]]]
+    by_series: dict[str, list[tuple[Path, Header]]]
     non_dicom: list[Path]
     non_image: list[Path]
     unreadable: list[tuple[Path, str]]
@@ -316,7 +356,7 @@ def _scan(files: list[Path], *, pixels: bool, reporter: ProgressReporter, strict
     return scan
 
 
-def _frame_count(path: Path, ds: Dataset) -> int:
+def _frame_count(path: Path, ds: Header) -> int:
     try:
         values = _raw_text(ds, _NUMBER_OF_FRAMES)
         return max(int(values[0]), 1) if values else 1
@@ -324,27 +364,27 @@ def _frame_count(path: Path, ds: Dataset) -> int:
         raise UnreadableFileError(f"{path}: invalid NumberOfFrames ({exc})") from exc
 
 
-def _series_infos(by_series: dict[str, list[tuple[Path, Dataset]]]) -> list[SeriesInfo]:
+def _series_infos(by_series: dict[str, list[tuple[Path, Header]]]) -> list[SeriesInfo]:
     infos = []
     for uid, items in by_series.items():
         _, first = items[0]
         frames = sum(_frame_count(p, d) for p, d in items)
-        number = first.get("SeriesNumber", None)
+        number = _raw_text(first, _SERIES_NUMBER)
         try:
-            series_number = int(number) if number not in (None, "") else None
+            series_number = int(float(number[0])) if number else None
         except (TypeError, ValueError):
             series_number = None
         infos.append(
             SeriesInfo(
                 uid=uid,
                 description=_text(first, "SeriesDescription"),
-                modality=_text(first, "Modality"),
+                modality=_raw_str(first, _MODALITY),
                 number_of_files=len(items),
                 size_bytes=sum(p.stat().st_size for p, _ in items),
                 number_of_frames=frames,
                 series_number=series_number,
-                rows=int(first.Rows),
-                columns=int(first.Columns),
+                rows=int(_raw_uint(first, _ROWS, 0)),
+                columns=int(_raw_uint(first, _COLUMNS, 0)),
                 files=tuple(sorted(str(p) for p, _ in items)),
             )
         )
@@ -436,7 +476,7 @@ def _rescale(value, default: float) -> float:
     return float(value)
 
 
-def _classic_frame(path: Path, ds: Dataset, rows: int, columns: int, sop_uid: str) -> _Frame:
+def _classic_frame(path: Path, ds: Header, rows: int, columns: int, sop_uid: str) -> _Frame:
     """The one frame of a single-frame image, geometry from top-level tags."""
     name = str(path)
     position = _floats(name, "ImagePositionPatient", _raw_text(ds, _IMAGE_POSITION), 3)
@@ -481,7 +521,7 @@ def _unit_directions(label: str, orientation: np.ndarray, spacing: np.ndarray):
     return row_dir, col_dir
 
 
-def _frames_of(path: Path, ds: Dataset) -> list[_Frame]:
+def _frames_of(path: Path, ds: Header) -> list[_Frame]:
     """Every frame of one file with its geometry; DicomSeriesError for missing geometry."""
     name = str(path)
     try:
@@ -724,10 +764,13 @@ def _stack(frames: list[_Frame], where: str, irregular: str) -> _Stack:
 
 
 # -------------------------------------------------------------- pixel decoding
-def _native_dtype(ds: Dataset) -> np.dtype | None:
+def _native_dtype(ds: Header) -> np.dtype | None:
     """numpy dtype for pixel bytes we can take as they are, else None (use pydicom)."""
-    meta = getattr(ds, "file_meta", None)
-    ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
+    if isinstance(ds, NativeHeader):
+        ts = ds.transfer_syntax
+    else:
+        meta = getattr(ds, "file_meta", None)
+        ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
     if ts not in _NATIVE_LITTLE_ENDIAN or _PIXEL_DATA not in ds:
         return None
     if _raw_uint(ds, _SAMPLES_PER_PIXEL, 1) != 1:
@@ -740,15 +783,18 @@ def _native_dtype(ds: Dataset) -> np.dtype | None:
     return np.dtype(("<i" if signed else "<u") + str(bits // 8))
 
 
-def _decode(ds: Dataset, path: str, n_frames: int, rows: int, columns: int) -> np.ndarray:
+def _decode(ds: Header, path: str, n_frames: int, rows: int, columns: int) -> np.ndarray:
     """(frames, rows, columns) stored values of one file."""
     try:
         dtype = _native_dtype(ds)
         if dtype is not None:
-            elem = ds.get_item(_PIXEL_DATA)
-            data = elem.value if elem is not None else None
-            if not isinstance(data, bytes | bytearray | memoryview):
-                data = ds.PixelData
+            if isinstance(ds, NativeHeader):
+                data = ds.pixel_data
+            else:
+                elem = ds.get_item(_PIXEL_DATA)
+                data = elem.value if elem is not None else None
+                if not isinstance(data, bytes | bytearray | memoryview):
+                    data = ds.PixelData
             expected = n_frames * rows * columns * dtype.itemsize
             if len(data) < expected:
                 raise UnreadableFileError(
@@ -758,14 +804,14 @@ def _decode(ds: Dataset, path: str, n_frames: int, rows: int, columns: int) -> n
             return np.frombuffer(data, dtype=dtype, count=n_frames * rows * columns).reshape(
                 n_frames, rows, columns
             )
-        if "PixelData" not in ds:
+        if _PIXEL_DATA not in ds:
             raise UnreadableFileError(f"{path}: no PixelData (7FE0,0010)")
-        if int(ds.get("SamplesPerPixel", 1)) != 1:
+        samples = _raw_uint(ds, _SAMPLES_PER_PIXEL, 1)
+        if samples != 1:
             raise UnreadableFileError(
-                f"{path}: colour image (SamplesPerPixel {ds.SamplesPerPixel}), "
-                "expected a greyscale MR image"
+                f"{path}: colour image (SamplesPerPixel {samples}), expected a greyscale MR image"
             )
-        arr = ds.pixel_array
+        arr = _pydicom_dataset(ds, pixels=True).pixel_array
     except UnreadableFileError:
         raise
     except Exception as exc:  # pydicom's handlers raise many types for corrupt data
@@ -825,7 +871,8 @@ def _resample(voxels: np.ndarray, distances: np.ndarray, targets: np.ndarray) ->
 
 
 # ---------------------------------------------------------------- assembling
-def _metadata(ds: Dataset, source: str, warnings: Iterable[str]) -> VolumeMetadata:
+def _metadata(header: Header, source: str, warnings: Iterable[str]) -> VolumeMetadata:
+    ds = _pydicom_dataset(header)
     return VolumeMetadata(
         patient_name=_text(ds, "PatientName"),
         patient_id=_text(ds, "PatientID"),
@@ -839,7 +886,7 @@ def _metadata(ds: Dataset, source: str, warnings: Iterable[str]) -> VolumeMetada
 
 
 def _build(
-    items: list[tuple[Path, Dataset]],
+    items: list[tuple[Path, Header]],
     where: str,
     source: str,
     irregular: str,
@@ -856,7 +903,7 @@ def _build(
     voxels = _fill(stack, reporter.sub(0.0, 0.95))
     if stack.resample_positions is not None:
         voxels = _resample(voxels, stack.distances, stack.resample_positions)
-    photometric = _text(stack.frames[0].dataset, "PhotometricInterpretation")
+    photometric = _raw_str(stack.frames[0].dataset, _PHOTOMETRIC)
     all_warnings = [*warnings, *stack.warnings]
     if photometric == "MONOCHROME1":
         all_warnings.append(
