@@ -149,38 +149,51 @@ def reslice(volume: Volume, plane: PlaneGeometry, outside: float = 0.0) -> np.nd
     """Trilinear sample of ``volume`` on the pixel centres of ``plane``.
 
     Returns a (rows, columns) float32 image; samples outside the volume are ``outside``.
+    The voxel coordinates of the pixel grid are an affine function of (column, row),
+    so they are built by broadcasting (no per-pixel matrix products).
     """
     rows, cols = plane.shape
-    c, r = np.meshgrid(np.arange(cols, dtype=np.float64), np.arange(rows, dtype=np.float64))
-    pix = np.column_stack([c.ravel(), r.ravel()])
-    lps = plane.pixel_to_patient(pix)
-    ijk = volume.lps_to_voxel(lps)
+    to_ijk = volume.lps_to_ijk
+    lin = to_ijk[:3, :3]
+    sr, sc = plane.pixel_spacing
+    start = lin @ plane.origin + to_ijk[:3, 3]  # (i, j, k) of pixel (0, 0)
+    step_c = lin @ (plane.row_direction * sc)  # per column
+    step_r = lin @ (plane.column_direction * sr)  # per row
+    c = np.arange(cols, dtype=np.float32)[np.newaxis, :]
+    r = np.arange(rows, dtype=np.float32)[:, np.newaxis]
     vox = volume.voxels
     nk, nj, ni = vox.shape
-    i, j, k = ijk[:, 0], ijk[:, 1], ijk[:, 2]
-    inside = (i >= -0.5) & (i <= ni - 0.5) & (j >= -0.5) & (j <= nj - 0.5)
-    inside &= (k >= -0.5) & (k <= nk - 0.5)
-    # Clamp to the grid so the half-voxel border samples the edge value.
-    i = np.clip(i, 0.0, ni - 1.0)
-    j = np.clip(j, 0.0, nj - 1.0)
-    k = np.clip(k, 0.0, nk - 1.0)
-    i0 = np.minimum(np.floor(i).astype(np.intp), max(ni - 2, 0))
-    j0 = np.minimum(np.floor(j).astype(np.intp), max(nj - 2, 0))
-    k0 = np.minimum(np.floor(k).astype(np.intp), max(nk - 2, 0))
-    fi, fj, fk = i - i0, j - j0, k - k0
-    i1 = np.minimum(i0 + 1, ni - 1)
-    j1 = np.minimum(j0 + 1, nj - 1)
-    k1 = np.minimum(k0 + 1, nk - 1)
-    v = vox
-    c00 = v[k0, j0, i0] * (1 - fi) + v[k0, j0, i1] * fi
-    c01 = v[k0, j1, i0] * (1 - fi) + v[k0, j1, i1] * fi
-    c10 = v[k1, j0, i0] * (1 - fi) + v[k1, j0, i1] * fi
-    c11 = v[k1, j1, i0] * (1 - fi) + v[k1, j1, i1] * fi
+    sizes = (ni, nj, nk)
+    inside = np.ones((rows, cols), dtype=bool)
+    lo_idx, frac = [], []
+    for axis in range(3):
+        x = np.float32(start[axis]) + c * np.float32(step_c[axis]) + r * np.float32(step_r[axis])
+        n = sizes[axis]
+        inside &= (x >= -0.5) & (x <= n - 0.5)
+        x = np.clip(x, 0.0, n - 1.0)
+        x0 = np.minimum(np.floor(x), max(n - 2, 0)).astype(np.intp)
+        lo_idx.append(x0)
+        frac.append((x - x0).astype(np.float32))
+    i0, j0, k0 = lo_idx
+    fi, fj, fk = frac
+    # Neighbour offsets in the flattened (k, j, i) array; a 1-voxel axis has none.
+    di = 1 if ni > 1 else 0
+    dj = ni if nj > 1 else 0
+    dk = ni * nj if nk > 1 else 0
+    flat = vox.ravel()
+    base = (k0 * nj + j0) * ni + i0
+
+    def at(offset: int) -> np.ndarray:
+        return flat.take(base + offset) if offset else flat.take(base)
+
+    c00 = at(0) * (1 - fi) + at(di) * fi
+    c01 = at(dj) * (1 - fi) + at(dj + di) * fi
+    c10 = at(dk) * (1 - fi) + at(dk + di) * fi
+    c11 = at(dk + dj) * (1 - fi) + at(dk + dj + di) * fi
     c0 = c00 * (1 - fj) + c01 * fj
     c1 = c10 * (1 - fj) + c11 * fj
     out = c0 * (1 - fk) + c1 * fk
-    out = np.where(inside, out, outside)
-    return out.reshape(rows, cols).astype(np.float32)
+    return np.where(inside, out, np.float32(outside)).astype(np.float32, copy=False)
 
 
 @dataclass(frozen=True)

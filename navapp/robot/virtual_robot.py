@@ -31,7 +31,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -188,9 +187,9 @@ class VirtualRobot:
         self._path_kind = ""
         self._generation = 0
         self._wake = threading.Event()
-        self._inbox: queue.Queue = queue.Queue()
+        # Messages are handled on the socket reader threads, one at a time.
+        self._handle_lock = threading.Lock()
         self._received: collections.deque = collections.deque(maxlen=10000)
-        self._worker: threading.Thread | None = None
         self._motion_thread: threading.Thread | None = None
         self._running = False
         self._listeners: list[Callable[[RobotSnapshot], None]] = []
@@ -203,8 +202,6 @@ class VirtualRobot:
         self._running = True
         self._server.add_listener(self._on_message)
         self._server.start()
-        self._worker = threading.Thread(target=self._serve, name="virtual-robot", daemon=True)
-        self._worker.start()
         self._motion_thread = threading.Thread(
             target=self._motion_loop, name="virtual-robot-motion", daemon=True
         )
@@ -218,11 +215,9 @@ class VirtualRobot:
             return
         self._running = False
         self._halt("robot shut down", disable_motors=True)
-        self._inbox.put(None)
         self._wake.set()
-        for t in (self._worker, self._motion_thread):
-            if t is not None:
-                t.join(timeout=5.0)
+        if self._motion_thread is not None:
+            self._motion_thread.join(timeout=5.0)
         self._server.stop()
         log.info("virtual robot stopped")
 
@@ -367,7 +362,9 @@ class VirtualRobot:
 
     # ----------------------------------------------------------- receiving
     def _on_message(self, message, peer) -> None:
-        """Socket reader thread: record, halt at once on EMERGENCY, queue for the worker."""
+        """Socket reader thread: record, halt at once on EMERGENCY, then handle in order."""
+        # The robot reads messages through this listener: keep the server's queues empty.
+        self._server.clear(message.device_name)
         with self._lock:
             self._received.append(message)
         if (
@@ -376,16 +373,9 @@ class VirtualRobot:
             and parse_workphase(message.text) is Workphase.EMERGENCY
         ):
             self._halt("EMERGENCY", disable_motors=True)
-        self._inbox.put((message, peer))
-
-    def _serve(self) -> None:
-        while True:
-            item = self._inbox.get()
-            if item is None or not self._running:
-                return
-            message, peer = item
-            # The robot reads messages through its listener: keep the server's queues empty.
-            self._server.clear(message.device_name)
+        if not self._running:
+            return
+        with self._handle_lock:
             try:
                 self._handle(message, peer)
             except Exception:  # a bad message must never stop the robot

@@ -1,0 +1,232 @@
+"""Robot and scanner link benchmark, with peers measured in the same run.
+
+1. BRP workphase request, navigation to robot and back on loopback:
+   ``RobotLink.request_phase`` against an in-process ``VirtualRobot`` (STRING
+   ``CMD_<id>`` -> STRING ``ACK_<id>``, STATUS ``CURRENT_STATUS``, STATUS ``<PHASE>``),
+   time until the last answer is in the link's hands. Peer: the same three-answer
+   exchange over pyigtl's client and server (STRING answers: pyigtl cannot receive
+   STATUS), the server created on the main thread as pyigtl requires.
+2. Position poll: ``RobotLink.poll_position`` (STRING CURRENT_POSITION -> TRANSFORM).
+3. Reslicing a 256x256 oblique frame from the demo phantom: navapp's numpy
+   trilinear ``reslice`` against VTK's ``vtkImageReslice`` (linear) on the same data.
+
+Usage: ``python benchmarks/bench_robot.py [--quick]``; prints a markdown table and
+writes ``benchmarks/results/robot.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import socket
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from navapp.geometry import PlaneGeometry, normalize  # noqa: E402
+from navapp.imaging.phantom import make_phantom  # noqa: E402
+from navapp.robot.link import RobotLink  # noqa: E402
+from navapp.robot.virtual_robot import VirtualRobot  # noqa: E402
+from navapp.scanner import reslice  # noqa: E402
+
+
+def summarise(samples_s: list[float]) -> dict:
+    ms = sorted(s * 1e3 for s in samples_s)
+    return {
+        "n": len(ms),
+        "median_ms": statistics.median(ms),
+        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
+        "min_ms": ms[0],
+    }
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ------------------------------------------------------------------- robot
+def navapp_phase_and_poll(n: int) -> tuple[dict, dict]:
+    robot = VirtualRobot().start()
+    link = RobotLink("127.0.0.1", robot.port, stale_after_s=None)
+    phase, poll = [], []
+    try:
+        assert link.connect(5.0)
+        for i in range(n + 20):
+            t0 = time.perf_counter()
+            out = link.start_up()  # START_UP -> START_UP is always allowed
+            dt = time.perf_counter() - t0
+            assert out.accepted, out.describe()
+            if i >= 20:
+                phase.append(dt)
+        for i in range(n + 20):
+            t0 = time.perf_counter()
+            out = link.poll_position()
+            dt = time.perf_counter() - t0
+            assert out.accepted, out.describe()
+            if i >= 20:
+                poll.append(dt)
+    finally:
+        link.close()
+        robot.stop()
+    return summarise(phase), summarise(poll)
+
+
+def pyigtl_phase(n: int) -> dict:
+    import pyigtl
+
+    port = free_port()
+    server = pyigtl.OpenIGTLinkServer(port=port, local_server=True)  # main thread
+    stop = threading.Event()
+
+    def robot_side():
+        while not stop.is_set():
+            msg = server.wait_for_message("CMD", timeout=0.2)
+            if msg is None:
+                continue
+            for name in ("ACK", "CURRENT_STATUS", "PHASE"):
+                server.send_message(pyigtl.StringMessage(msg.string, device_name=name), wait=False)
+
+    thread = threading.Thread(target=robot_side, daemon=True)
+    thread.start()
+    client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
+    deadline = time.monotonic() + 5.0
+    while not client.is_connected() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    samples = []
+    try:
+        for i in range(n + 5):
+            text = f"START_UP {i}"
+            t0 = time.perf_counter()
+            client.send_message(pyigtl.StringMessage(text, device_name="CMD"), wait=False)
+            while True:
+                last = client.wait_for_message("PHASE", timeout=2.0)
+                if last is None or last.string == text:
+                    break
+            dt = time.perf_counter() - t0
+            assert last is not None, "pyigtl: no answer"
+            if i >= 5:
+                samples.append(dt)
+    finally:
+        stop.set()
+        thread.join(2.0)
+        server.stop()
+        client.stop()
+    return summarise(samples)
+
+
+# ----------------------------------------------------------------- reslice
+def oblique_plane(centre) -> PlaneGeometry:
+    row = normalize([0.9, 0.3, 0.2])
+    col = normalize(np.cross([0.1, -0.3, 1.0], row))
+    return PlaneGeometry.from_centre(centre, row, col, (0.75, 0.75), 256, 256)
+
+
+def navapp_reslice(volume, plane, n: int) -> tuple[dict, np.ndarray]:
+    samples, img = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        img = reslice(volume, plane)
+        samples.append(time.perf_counter() - t0)
+    return summarise(samples), img
+
+
+def vtk_reslice(volume, plane, n: int) -> tuple[dict, np.ndarray]:
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkCommonMath import vtkMatrix4x4
+    from vtkmodules.vtkImagingCore import vtkImageReslice
+
+    nk, nj, ni = volume.shape
+    image = vtkImageData()
+    image.SetDimensions(ni, nj, nk)
+    image.GetPointData().SetScalars(numpy_to_vtk(volume.voxels.ravel(), deep=True))
+    # Work in voxel index space: axes = plane axes expressed in ijk.
+    lps_to_ijk = volume.lps_to_ijk
+    rows, cols = plane.shape
+    m = np.eye(4)
+    sr, sc = plane.pixel_spacing
+    m[:3, 0] = lps_to_ijk[:3, :3] @ (plane.row_direction * sc)
+    m[:3, 1] = lps_to_ijk[:3, :3] @ (plane.column_direction * sr)
+    m[:3, 2] = lps_to_ijk[:3, :3] @ plane.normal
+    m[:3, 3] = lps_to_ijk[:3, :3] @ plane.origin + lps_to_ijk[:3, 3]
+    axes = vtkMatrix4x4()
+    for r in range(4):
+        for c in range(4):
+            axes.SetElement(r, c, m[r, c])
+    rs = vtkImageReslice()
+    rs.SetInputData(image)
+    rs.SetResliceAxes(axes)
+    rs.SetOutputDimensionality(2)
+    rs.SetOutputSpacing(1.0, 1.0, 1.0)
+    rs.SetOutputOrigin(0.0, 0.0, 0.0)
+    rs.SetOutputExtent(0, cols - 1, 0, rows - 1, 0, 0)
+    rs.SetInterpolationModeToLinear()
+    samples = []
+    for _ in range(n):
+        rs.Modified()
+        t0 = time.perf_counter()
+        rs.Update()
+        samples.append(time.perf_counter() - t0)
+    out = vtk_to_numpy(rs.GetOutput().GetPointData().GetScalars()).reshape(rows, cols)
+    return summarise(samples), out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    n = 50 if args.quick else 300
+    n_img = 10 if args.quick else 40
+
+    phase, poll = navapp_phase_and_poll(n)
+    peer_phase = pyigtl_phase(max(20, n // 3))
+    volume = make_phantom()
+    plane = oblique_plane(volume.center_lps + np.array([5.0, -3.0, 2.0]))
+    ours, img = navapp_reslice(volume, plane, n_img)
+    theirs, vimg = vtk_reslice(volume, plane, n_img)
+    inside = img > 0
+    max_diff = float(np.max(np.abs(img[inside] - vimg[inside]))) if inside.any() else 0.0
+
+    rows = [
+        ("BRP phase request (3 answers), median ms", phase, peer_phase, "pyigtl"),
+        ("position poll, median ms", poll, peer_phase, "pyigtl phase exchange"),
+        ("reslice 256x256 oblique, median ms", ours, theirs, "vtkImageReslice"),
+    ]
+    print("| measurement | navapp | peer | peer name | navapp / peer |")
+    print("|---|---|---|---|---|")
+    for name, a, b, peer in rows:
+        ratio = a["median_ms"] / b["median_ms"]
+        print(f"| {name} | {a['median_ms']:.3f} | {b['median_ms']:.3f} | {peer} | {ratio:.3f} |")
+    print(f"\nreslice agreement inside the volume: max |navapp - vtk| = {max_diff:.3g}")
+
+    result = {
+        "machine": {
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
+        "phase_request": {"navapp": phase, "pyigtl": peer_phase},
+        "position_poll": {"navapp": poll},
+        "reslice_256": {"navapp": ours, "vtk": theirs, "max_abs_difference": max_diff},
+        "quick": args.quick,
+    }
+    out = ROOT / "benchmarks" / "results" / "robot.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\nwrote {out.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
