@@ -277,8 +277,10 @@ class _Endpoint:
     def add_listener(self, callback: Callable[[Message, str], None]) -> Callable[[], None]:
         """Call ``callback(message, peer_id)`` on the reader thread for every message.
 
-        Messages are queued as well. Exceptions in the callback are logged. Returns a
-        function that removes the listener.
+        The message is queued first, then the listeners are called (so a listener that
+        handles a device itself may ``clear`` it). Listeners run on the connection's
+        reader thread: keep them short; replying with ``send`` from one is fine.
+        Exceptions in a callback are logged. Returns a function that removes the listener.
         """
         with self._listener_lock:
             self._listeners = [*self._listeners, callback]
