@@ -12,6 +12,7 @@ import pytest
 
 from navapp.cli import main
 from navapp.geometry import lps_to_ras
+from navapp.imaging.dicom_write import write_dicom_series
 from navapp.imaging.phantom import PhantomSpec
 from navapp.scene import read_png
 from navapp.scene.testing import blob_volume, rotation
@@ -70,7 +71,7 @@ def test_render_demo_is_oriented_like_slicer(tmp_path):
     assert dx / dy == pytest.approx(45.0 / 35.0, rel=0.15)
 
 
-@pytest.mark.parametrize("fmt", ["nrrd", "nifti"])
+@pytest.mark.parametrize("fmt", ["nrrd", "nifti", "dicom"])
 def test_render_a_generated_oblique_volume(tmp_path, fmt):
     blob_ras = np.array([-6.0, 10.0, 31.0])
     volume = blob_volume([blob_ras], direction=rotation([0.3, 1.0, 0.2], 0.35), sigma_mm=2.0)
@@ -82,6 +83,9 @@ def test_render_a_generated_oblique_volume(tmp_path, fmt):
             "space origin": volume.ijk_to_lps[:3, 3],
         }
         nrrd.write(str(path), np.transpose(volume.voxels, (2, 1, 0)).copy(), header)
+    elif fmt == "dicom":
+        path = tmp_path / "series"
+        write_dicom_series(volume, path)
     else:
         path = tmp_path / "blob.nii.gz"
         image = nibabel.Nifti1Image(np.transpose(volume.voxels, (2, 1, 0)), volume.ijk_to_ras)
