@@ -1,8 +1,11 @@
 """DICOM series loading benchmark: navapp.imaging against SimpleITK, same files, same run.
 
 A synthetic MR phantom of 256 x 256 x 200 voxels (0.75 mm in-plane, 1 mm slices) is
-written as a classic MR series (one file per slice, 16-bit, RescaleSlope/Intercept)
-into a temporary folder. Each round then loads the folder, in alternating order:
+written as a classic MR series (one file per slice, 16-bit allocated, 12 stored) into a
+temporary folder, twice: with a fitted RescaleSlope/Intercept (both readers produce
+floating point) and as plain integers (slope 1, intercept 0: SimpleITK keeps the
+integers, navapp still makes float32). Each round then loads the folder, in
+alternating order:
 
 - navapp: ``navapp.imaging.load_volume(folder)`` (lists the folder, reads every file
   once, groups by series, sorts along the normal, checks, decodes and rescales into a
@@ -49,17 +52,28 @@ SHAPE = (200, 256, 256)  # (k, j, i)
 TARGET_SECONDS = 1.5
 
 
-def write_series(folder: Path) -> None:
+def write_series(folder: Path, *, integer: bool) -> None:
+    """The phantom at 256 x 256 x 200 as a DICOM series.
+
+    ``integer`` False: values quantised with a fitted RescaleSlope/Intercept (so both
+    readers must rescale to floating point). True: the 12-bit integers stored as they
+    are (slope 1, intercept 0), the case where a reader can keep the integers.
+    """
     spec = PhantomSpec(shape=SHAPE, spacing_mm=0.75, gel_half_size=(80.0, 80.0, 70.0))
     phantom = make_phantom(spec)
-    # 1 mm slices (anisotropic, as a T2 axial), values rescaled by the writer.
+    # 1 mm slices (anisotropic, as a T2 axial).
     affine = phantom.ijk_to_lps.copy()
     affine[:3, 2] *= 1.0 / 0.75
-    volume = Volume(phantom.voxels, affine, phantom.metadata)
+    voxels = np.rint(phantom.voxels) if integer else phantom.voxels
+    volume = Volume(voxels, affine, phantom.metadata)
     write_dicom_series(
         volume,
         folder,
-        DicomWriteOptions(series_description="bench T2 256x256x200", uid_seed="bench-imaging"),
+        DicomWriteOptions(
+            series_description="bench T2 256x256x200",
+            uid_seed="bench-imaging",
+            rescale=(1.0, 0.0) if integer else None,
+        ),
     )
 
 
@@ -108,47 +122,59 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     rounds = args.rounds or (3 if args.quick else 9)
 
-    times: dict[str, list[float]] = {"navapp": [], "SimpleITK": []}
-    with tempfile.TemporaryDirectory(prefix="navapp-bench-imaging-") as tmp:
-        folder = Path(tmp) / "series"
-        t0 = time.perf_counter()
-        write_series(folder)
-        write_s = time.perf_counter() - t0
-        size_mb = sum(f.stat().st_size for f in folder.iterdir()) / 1e6
-        volume = load_navapp(folder)  # warm-up (page cache, imports)
-        agreement = check_same(volume, load_sitk(folder))
-        del volume
-        loaders = [("navapp", load_navapp), ("SimpleITK", load_sitk)]
-        for r in range(rounds):
-            order = loaders if r % 2 == 0 else loaders[::-1]
-            for name, loader in order:
-                t = time.perf_counter()
-                result = loader(folder)
-                times[name].append(time.perf_counter() - t)
-                del result
-
-    med = {name: statistics.median(v) for name, v in times.items()}
-    ratio = med["navapp"] / med["SimpleITK"]
-    per_round = [a / b for a, b in zip(times["navapp"], times["SimpleITK"], strict=True)]
     k, j, i = SHAPE
-    print(
-        f"DICOM series {i}x{j}x{k} ({k} files, {size_mb:.1f} MB, written in {write_s:.2f} s), "
-        f"{rounds} rounds, alternating order\n"
-    )
-    print("| loader | median (s) | min (s) | max (s) | ratio vs SimpleITK |")
-    print("|---|---:|---:|---:|---:|")
-    for name in ("navapp", "SimpleITK"):
-        v = times[name]
+    cases = {}
+    print(f"DICOM series {i}x{j}x{k} ({k} files), {rounds} rounds, alternating order\n")
+    print("| series | loader | median (s) | min (s) | max (s) | ratio vs SimpleITK |")
+    print("|---|---|---:|---:|---:|---:|")
+    for case, integer in (("rescaled (RescaleSlope != 1)", False), ("integer (slope 1)", True)):
+        times: dict[str, list[float]] = {"navapp": [], "SimpleITK": []}
+        with tempfile.TemporaryDirectory(prefix="navapp-bench-imaging-") as tmp:
+            folder = Path(tmp) / "series"
+            t0 = time.perf_counter()
+            write_series(folder, integer=integer)
+            write_s = time.perf_counter() - t0
+            size_mb = sum(f.stat().st_size for f in folder.iterdir()) / 1e6
+            volume = load_navapp(folder)  # warm-up (page cache, imports)
+            agreement = check_same(volume, load_sitk(folder))
+            del volume
+            loaders = [("navapp", load_navapp), ("SimpleITK", load_sitk)]
+            for r in range(rounds):
+                order = loaders if r % 2 == 0 else loaders[::-1]
+                for name, loader in order:
+                    t = time.perf_counter()
+                    result = loader(folder)
+                    times[name].append(time.perf_counter() - t)
+                    del result
+        med = {name: statistics.median(v) for name, v in times.items()}
+        ratio = med["navapp"] / med["SimpleITK"]
+        per_round = [a / b for a, b in zip(times["navapp"], times["SimpleITK"], strict=True)]
+        for name in ("navapp", "SimpleITK"):
+            v = times[name]
+            print(
+                f"| {case} | {name} | {med[name]:.3f} | {min(v):.3f} | {max(v):.3f} | "
+                f"{med[name] / med['SimpleITK']:.2f} |"
+            )
+        cases[case] = {
+            "size_mb": round(size_mb, 2),
+            "write_seconds": write_s,
+            "seconds": times,
+            "median_seconds": med,
+            "ratio_navapp_over_simpleitk": ratio,
+            "per_round_ratio": per_round,
+            "target_met": bool(med["navapp"] <= TARGET_SECONDS and ratio <= 1.0),
+            "agreement": agreement,
+        }
+    for case, result in cases.items():
+        med = result["median_seconds"]
         print(
-            f"| {name} | {med[name]:.3f} | {min(v):.3f} | {max(v):.3f} | "
-            f"{med[name] / med['SimpleITK']:.2f} |"
+            f"\n{case}: navapp median {med['navapp']:.3f} s <= {TARGET_SECONDS} s "
+            f"({'met' if med['navapp'] <= TARGET_SECONDS else 'NOT met'}), ratio "
+            f"{result['ratio_navapp_over_simpleitk']:.2f} <= 1.0 "
+            f"({'met' if result['ratio_navapp_over_simpleitk'] <= 1.0 else 'NOT met'}); "
+            f"per-round ratios {min(result['per_round_ratio']):.2f}.."
+            f"{max(result['per_round_ratio']):.2f}"
         )
-    print(
-        f"\ntarget: navapp median <= {TARGET_SECONDS} s "
-        f"({'met' if med['navapp'] <= TARGET_SECONDS else 'NOT met'}) and ratio <= 1.0 "
-        f"({'met' if ratio <= 1.0 else 'NOT met'}); per-round ratios "
-        f"{min(per_round):.2f}..{max(per_round):.2f}"
-    )
 
     out = ROOT / "benchmarks" / "results" / "imaging.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -160,15 +186,10 @@ def main(argv: list[str]) -> int:
                 "benchmark": "DICOM series load, navapp.imaging.load_volume vs SimpleITK ImageSeriesReader",
                 "shape_kji": list(SHAPE),
                 "files": k,
-                "size_mb": round(size_mb, 2),
                 "rounds": rounds,
-                "seconds": times,
-                "median_seconds": med,
-                "ratio_navapp_over_simpleitk": ratio,
-                "per_round_ratio": per_round,
                 "target_seconds": TARGET_SECONDS,
-                "target_met": bool(med["navapp"] <= TARGET_SECONDS and ratio <= 1.0),
-                "agreement": agreement,
+                "cases": cases,
+                "target_met": all(c["target_met"] for c in cases.values()),
                 "simpleitk_version": sitk.Version.VersionString(),
                 "python": platform.python_version(),
                 "machine": platform.machine(),

@@ -461,3 +461,40 @@ def test_pydicom_truncated_file_is_named():
     with pytest.raises(UnreadableFileError, match=r"MR_truncated\.dcm") as info:
         load_volume(path)
     assert "truncated" in str(info.value) or "pixel data" in str(info.value)
+
+
+def test_gantry_tilt_gives_an_exact_sheared_affine(tmp_path):
+    vol = _small_volume()
+    paths = write_dicom_series(vol, tmp_path, _options())
+    shift_per_slice = np.array([0.0, 0.4, 0.0])  # slice origins move posterior along the stack
+    for k, path in enumerate(paths):
+        ds = pydicom.dcmread(path)
+        moved = np.array([float(v) for v in ds.ImagePositionPatient]) + k * shift_per_slice
+        copy_with_changes(path, path, ImagePositionPatient=[f"{v:.6f}" for v in moved])
+    loaded = load_volume(tmp_path)
+    np.testing.assert_allclose(loaded.ijk_to_lps[:3, 2], [0.0, 0.4, 2.5], atol=1e-6)
+    assert any("gantry tilt" in w for w in loaded.metadata.warnings)
+    for path in paths:  # every file's pixel (c, r) is where the DICOM formula puts it
+        ds = pydicom.dcmread(path)
+        plane = PlaneGeometry.from_dicom_values(
+            ds.ImagePositionPatient,
+            ds.ImageOrientationPatient,
+            ds.PixelSpacing,
+            ds.Rows,
+            ds.Columns,
+        )
+        point = plane.pixel_to_patient([7, 3])[0]
+        assert loaded.value_at_lps(point) == pytest.approx(
+            _stored_values(str(path))[3, 7], abs=1e-3
+        )
+
+
+def test_slice_origins_off_a_line_are_refused(tmp_path):
+    vol = _small_volume()
+    paths = write_dicom_series(vol, tmp_path, _options())
+    ds = pydicom.dcmread(paths[2])
+    moved = [float(v) for v in ds.ImagePositionPatient]
+    moved[0] += 3.0  # one slice shifted 3 mm to the left
+    copy_with_changes(paths[2], paths[2], ImagePositionPatient=moved)
+    with pytest.raises(DicomSeriesError, match=r"do not lie on one line: .*IM00003\.dcm"):
+        load_volume(tmp_path)

@@ -35,6 +35,12 @@ How a folder becomes a volume (:func:`load_dicom_folder`):
    pixel handlers (JPEG, JPEG-LS, JPEG 2000, RLE through the pylibjpeg plugins;
    big endian; deflate).
 
+Each file is read from disk once. Uncompressed single-frame little-endian files (the
+usual scanner export) have their ~15 needed tags taken by the narrow raw reader of
+:mod:`navapp.imaging.dicom_native`, which is several times faster than building a
+pydicom Dataset; every other file, and the metadata text of the chosen series, goes
+through pydicom.
+
 Slices lying on a line that is not parallel to the normal (gantry tilt) give a
 sheared affine (the k column is the real step between slice origins); this is exact
 for every voxel, and the warnings say so.
@@ -843,9 +849,10 @@ def _fill(stack: _Stack, reporter: ProgressReporter) -> np.ndarray:
             if f.number_of_frames > 1:
                 decoded[key] = arr
         out = voxels[k]
-        out[...] = arr[f.frame_index]
         if f.slope != 1.0:
-            out *= np.float32(f.slope)
+            np.multiply(arr[f.frame_index], np.float32(f.slope), out=out, casting="unsafe")
+        else:
+            out[...] = arr[f.frame_index]
         if f.intercept != 0.0:
             out += np.float32(f.intercept)
     reporter.report(1.0, "decoded pixels")
