@@ -280,11 +280,15 @@ def _rms(values: list[float]) -> float | None:
 
 
 def evaluate(
-    sequence: TrackingSequence, results: Sequence[TrackResult] | Sequence[ResultRow]
+    sequence: TrackingSequence,
+    results: Sequence[TrackResult] | Sequence[ResultRow],
+    *,
+    skip_missing: bool = False,
 ) -> EvaluationReport:
     """Score ``results`` (TrackResults or results.csv rows) against the sequence's truth.
 
-    Rows are matched to frames by instance; a frame without a row counts as ``lost``.
+    Rows are matched to frames by instance; a frame without a row counts as ``lost``,
+    or is left out of every count with ``skip_missing`` (a peer run on every n-th frame).
     Raises :class:`InputError` when the sequence has no truth or a row names an
     instance the sequence does not have.
     """
@@ -307,6 +311,8 @@ def evaluate(
     evaluations = []
     for inst, path in sequence.frame_files:
         r = by_instance.get(inst)
+        if r is None and skip_missing:
+            continue
         tf = truth.get(inst)
         status = "lost" if r is None else str(getattr(r.status, "value", r.status))
         time_ms = float(r.time_ms) if r is not None else float("nan")
