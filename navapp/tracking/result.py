@@ -68,6 +68,8 @@ class TrackResult:
         tip_source: which evidence placed the tip.
         insertion_depth_mm: the robot's reported depth used for this frame.
         time_ms: processing time of :meth:`NeedleTracker.step`, reading the file excluded.
+        detection_tip_pixel: (2,) the tip along this frame's raw detection, at the
+            same arc length as the filtered tip (None without a detection).
     """
 
     instance: int
@@ -81,6 +83,7 @@ class TrackResult:
     tip_source: TipSource
     insertion_depth_mm: float
     time_ms: float
+    detection_tip_pixel: np.ndarray | None = None
 
     def to_row(self) -> ResultRow:
         """The results.csv row of this frame."""

@@ -1,0 +1,191 @@
+"""The needle's shape in one image plane: a circular arc tangent-parametrised at the entry.
+
+navapp's tracker describes the needle in a frame's plane (millimetres, plane
+coordinates ``(u, v)`` of :class:`navapp.geometry.PlaneGeometry`) relative to a
+*reference*: the robot's entry point projected into the plane, ``P_k`` (2,), and the
+projected insertion direction there, ``t_k`` (2,) unit. Its left normal is
+``n_k = (-t_k[1], t_k[0])``.
+
+Shape parameters (:class:`ArcShape`):
+
+- ``e`` (mm): lateral offset of the real entry from ``P_k`` along ``n_k``;
+- ``phi`` (rad): rotation of the real insertion direction from ``t_k``;
+- ``kappa`` (1/mm): signed in-plane curvature (0 = straight; > 0 bends toward the
+  normal ``n`` of the rotated direction).
+
+The needle starts at ``P0 = P_k + e n_k`` with direction ``t = R(phi) t_k`` and is the
+arc ``P(s) = P0 + t sin(kappa s)/kappa + n (1 - cos(kappa s))/kappa`` of arc length
+``s`` >= 0. For a straight needle (``kappa = 0``) ``(e, phi)`` is the thesis' line
+``(rho, theta)`` written in the reference's frame.
+
+Why not the thesis' ``(a, b, r)`` for curved needles: for a needle radius of
+hundreds of millimetres and a visible length of tens, the circle's centre and radius
+move by tens of millimetres along a ridge of almost equal fit (the data see the arc's
+offset, slope and bend, i.e. its low-order Taylor terms, not where a far-away centre
+is), while the tip hardly moves. ``(e, phi, kappa)`` *are* those Taylor terms at the
+entry (lateral offset ~ e + phi s + kappa s^2 / 2), so they are well determined
+separately, a Kalman filter over them stays well conditioned, and ``kappa = 0`` is an
+ordinary value instead of ``r = infinity``. ``tests/test_tracking_hough.py`` measures
+both on the same noisy arcs. :meth:`ArcShape.to_model` still reports the thesis'
+``(rho, theta)`` or ``(a, b, r)`` in pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navapp.geometry import PlaneGeometry
+from navapp.tracking.result import NeedleModel
+
+__all__ = ["ArcShape", "Reference", "line_normal_form"]
+
+#: Below this |kappa * length| (rad of turning) an arc is evaluated as a line.
+_STRAIGHT_TURN = 1e-7
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The robot's entry point and insertion direction projected into a frame's plane.
+
+    ``point`` (2,) plane mm; ``tangent`` (2,) unit, plane mm.
+    """
+
+    point: np.ndarray
+    tangent: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        """(2,) left normal of :attr:`tangent`."""
+        return np.array([-self.tangent[1], self.tangent[0]])
+
+    def to_local(self, uv: np.ndarray) -> np.ndarray:
+        """Plane mm (N, 2) to reference coordinates (N, 2): along ``tangent``, along ``normal``."""
+        d = np.asarray(uv, dtype=np.float64) - self.point
+        t, n = self.tangent, self.normal
+        return np.column_stack([d @ t, d @ n])
+
+    def to_plane(self, local: np.ndarray) -> np.ndarray:
+        """Reference coordinates (N, 2) back to plane mm (N, 2)."""
+        q = np.atleast_2d(np.asarray(local, dtype=np.float64))
+        return self.point + q[:, :1] * self.tangent + q[:, 1:2] * self.normal
+
+
+def _sin_over(kappa: float, s: np.ndarray) -> np.ndarray:
+    """sin(kappa s) / kappa, stable at kappa = 0."""
+    if abs(kappa) * float(np.max(np.abs(s), initial=0.0)) < _STRAIGHT_TURN:
+        return s.astype(np.float64)
+    return np.sin(kappa * s) / kappa
+
+
+def _one_minus_cos_over(kappa: float, s: np.ndarray) -> np.ndarray:
+    """(1 - cos(kappa s)) / kappa, stable at kappa = 0."""
+    if abs(kappa) * float(np.max(np.abs(s), initial=0.0)) < _STRAIGHT_TURN:
+        return 0.5 * kappa * s * s
+    half = 0.5 * kappa * s
+    return 2.0 * np.sin(half) ** 2 / kappa
+
+
+@dataclass(frozen=True)
+class ArcShape:
+    """Needle shape in reference coordinates (see the module docstring). Units mm, rad, 1/mm."""
+
+    e: float
+    phi: float
+    kappa: float = 0.0
+
+    @property
+    def vector(self) -> np.ndarray:
+        return np.array([self.e, self.phi, self.kappa])
+
+    @classmethod
+    def from_vector(cls, x) -> ArcShape:
+        return cls(float(x[0]), float(x[1]), float(x[2]))
+
+    # ---------------------------------------------------------- in reference frame
+    def start_local(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Start point, unit tangent and left normal (each (2,)) in reference coordinates."""
+        p0 = np.array([0.0, self.e])
+        t = np.array([np.cos(self.phi), np.sin(self.phi)])
+        n = np.array([-t[1], t[0]])
+        return p0, t, n
+
+    def points_local(self, s) -> np.ndarray:
+        """Points (N, 2) at arc lengths ``s`` (N,) mm, reference coordinates."""
+        s = np.asarray(s, dtype=np.float64).reshape(-1)
+        p0, t, n = self.start_local()
+        a = _sin_over(self.kappa, s)
+        b = _one_minus_cos_over(self.kappa, s)
+        return p0 + a[:, None] * t + b[:, None] * n
+
+    def tangents_local(self, s) -> np.ndarray:
+        """Unit tangents (N, 2) at arc lengths ``s``, reference coordinates."""
+        s = np.asarray(s, dtype=np.float64).reshape(-1)
+        ang = self.phi + self.kappa * s
+        return np.column_stack([np.cos(ang), np.sin(ang)])
+
+    def coordinates_local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length ``s`` (N,) of the closest curve point and signed lateral offset (N,).
+
+        ``q`` (N, 2) reference coordinates. Lateral offset is positive toward the
+        curve's left normal. Exact for lines and circles (the closest point on the
+        full circle; arc lengths are in (-pi/|kappa|, pi/|kappa|]).
+        """
+        q = np.asarray(q, dtype=np.float64)
+        p0, t, n = self.start_local()
+        d = q - p0
+        along = d @ t
+        across = d @ n
+        k = self.kappa
+        extent = float(np.max(np.abs(along), initial=0.0))
+        if abs(k) * extent < 1e-6:
+            # second-order correction keeps tiny curvatures consistent with the arc
+            return along, across - 0.5 * k * along * along
+        radius = 1.0 / k
+        cx, cy = -radius * n[0], -radius * n[1]  # start point relative to the centre
+        rx, ry = d[:, 0] - radius * n[0], d[:, 1] - radius * n[1]  # q relative to the centre
+        dist = np.hypot(rx, ry)
+        ang = np.arctan2(cx * ry - cy * rx, cx * rx + cy * ry)
+        s = ang / k
+        lateral = np.sign(k) * (abs(radius) - dist)
+        return s, lateral
+
+    # --------------------------------------------------------------- in the plane
+    def points_plane(self, ref: Reference, s) -> np.ndarray:
+        """Points (N, 2) plane mm at arc lengths ``s``."""
+        return ref.to_plane(self.points_local(s))
+
+    def tangents_plane(self, ref: Reference, s) -> np.ndarray:
+        """Unit tangents (N, 2) in plane mm axes at arc lengths ``s``."""
+        tl = self.tangents_local(s)
+        return tl[:, :1] * ref.tangent + tl[:, 1:2] * ref.normal
+
+    def to_model(self, ref: Reference, geometry: PlaneGeometry, kind: str) -> NeedleModel:
+        """The thesis' parameters in the frame's pixels: line ``(rho, theta_deg)`` or arc ``(a, b, r)``.
+
+        Arc radii are converted with the mean pixel spacing (MR pixels are square in
+        practice; the internal model is in mm and does not need it).
+        """
+        if kind == "line":
+            pts = geometry.plane_to_pixel(self.points_plane(ref, [0.0, 10.0]))
+            return NeedleModel("line", line_normal_form(pts[0], pts[1]))
+        p0, _t, n = self.start_local()
+        k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
+        centre_local = p0 + n / k
+        centre_px = geometry.plane_to_pixel(ref.to_plane(centre_local))[0]
+        spacing = 0.5 * (geometry.pixel_spacing[0] + geometry.pixel_spacing[1])
+        return NeedleModel("arc", (centre_px[0], centre_px[1], abs(1.0 / k) / spacing))
+
+
+def line_normal_form(p1, p2) -> tuple[float, float]:
+    """(rho, theta_deg) of the line through pixels ``p1``, ``p2`` (column, row).
+
+    ``col cos(theta) + row sin(theta) = rho`` with theta in [0, 180) degrees.
+    """
+    p1 = np.asarray(p1, dtype=np.float64)
+    d = np.asarray(p2, dtype=np.float64) - p1
+    theta = np.arctan2(d[1], d[0]) + np.pi / 2.0
+    theta = np.mod(theta, np.pi)
+    rho = p1[0] * np.cos(theta) + p1[1] * np.sin(theta)
+    return float(rho), float(np.degrees(theta))

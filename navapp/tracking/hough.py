@@ -1,0 +1,331 @@
+"""Bounded Hough transforms and least-squares refinement (thesis sections 3.1.1-3.1.2).
+
+All transforms vote only with the pixels handed to them (the segmented pixels of the
+ROI), over a small window of parameters around the expected needle, with numpy
+``bincount`` accumulators (no Python loop over pixels). Peaks are refined below the
+bin size by a parabola through the peak bin and its neighbours, and the final needle
+shape comes from :func:`fit_arc`, a weighted Gauss-Newton refit on the inliers.
+
+- :func:`hough_lines_bounded`: the Standard Hough Transform restricted to
+  ``rho0 +- drho``, ``theta0 +- dtheta`` (thesis: dtheta = 15 degrees).
+- :func:`hough_circles_bounded`: the thesis' circle Hough restricted to
+  ``(a0 +- da, b0 +- db, r0 +- 10 %)``; kept as the reference for comparison.
+- :func:`hough_tangent_arcs`: what the tracker uses for curved needles. Arcs are
+  parametrised at the entry by lateral offset ``e``, direction ``phi`` and signed
+  curvature ``kappa`` (see :mod:`navapp.tracking.curve` for why: the thesis'
+  ``(a, b, r)`` of a large-radius arc are poorly determined while its offset, slope
+  and bend are not). Each pixel and each ``(e, phi)`` bin determine ``kappa``
+  uniquely and linearly (a circle through ``P0`` tangent to ``t`` satisfies
+  ``kappa |p - P0|^2 / 2 = (p - P0) . n``), so the 3D accumulator costs one vote
+  per pixel per ``(e, phi)`` bin instead of one per pixel per ``(r, angle)`` sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navapp.tracking.curve import ArcShape
+
+__all__ = [
+    "ArcFit",
+    "ArcPeak",
+    "CirclePeak",
+    "LinePeak",
+    "fit_arc",
+    "hough_circles_bounded",
+    "hough_lines_bounded",
+    "hough_tangent_arcs",
+]
+
+
+def _parabolic_offset(left: float, centre: float, right: float) -> float:
+    """Sub-bin offset in [-0.5, 0.5] of the vertex of the parabola through three samples."""
+    den = left - 2.0 * centre + right
+    if den >= 0.0:  # not a maximum
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / den, -0.5, 0.5))
+
+
+def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], float]:
+    """Index of the accumulator's maximum, its sub-bin refinement per axis, and its value."""
+    idx = np.unravel_index(int(np.argmax(acc)), acc.shape)
+    refined = []
+    for axis, i in enumerate(idx):
+        if 0 < i < acc.shape[axis] - 1:
+            lo = list(idx)
+            hi = list(idx)
+            lo[axis] -= 1
+            hi[axis] += 1
+            refined.append(i + _parabolic_offset(acc[tuple(lo)], acc[idx], acc[tuple(hi)]))
+        else:
+            refined.append(float(i))
+    return tuple(int(i) for i in idx), tuple(refined), float(acc[idx])
+
+
+@dataclass(frozen=True)
+class LinePeak:
+    """Strongest line ``x cos(theta) + y sin(theta) = rho``: rho in point units, theta rad."""
+
+    rho: float
+    theta: float
+    votes: float
+
+
+def hough_lines_bounded(
+    points: np.ndarray,
+    weights: np.ndarray | None,
+    rho0: float,
+    theta0: float,
+    drho: float,
+    dtheta: float = np.radians(15.0),
+    rho_step: float = 1.0,
+    theta_step: float = np.radians(1.0),
+) -> LinePeak | None:
+    """Standard Hough Transform over ``rho0 +- drho`` x ``theta0 +- dtheta`` only.
+
+    ``points`` (N, 2) as (x, y); ``weights`` (N,) votes per point (None: 1 each).
+    Angles in radians. Returns None when no point votes inside the window.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape[0] == 0:
+        return None
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
+    n_theta = 2 * int(np.ceil(dtheta / theta_step)) + 1
+    thetas = theta0 + (np.arange(n_theta) - n_theta // 2) * theta_step
+    n_rho = 2 * int(np.ceil(drho / rho_step)) + 1
+    rho_min = rho0 - (n_rho // 2) * rho_step
+    rho = pts[:, :1] * np.cos(thetas) + pts[:, 1:2] * np.sin(thetas)  # (N, T)
+    ri = np.rint((rho - rho_min) / rho_step).astype(np.int64)
+    ok = (ri >= 0) & (ri < n_rho)
+    if not ok.any():
+        return None
+    flat = (ri * n_theta + np.arange(n_theta))[ok]
+    votes = np.broadcast_to(w[:, None], rho.shape)[ok]
+    acc = np.bincount(flat, weights=votes, minlength=n_rho * n_theta).reshape(n_rho, n_theta)
+    _, (r_f, t_f), v = _peak_refined(acc)
+    return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
+
+
+@dataclass(frozen=True)
+class CirclePeak:
+    """Strongest circle: centre (a, b) and radius r in point units."""
+
+    a: float
+    b: float
+    r: float
+    votes: float
+
+
+def hough_circles_bounded(
+    points: np.ndarray,
+    weights: np.ndarray | None,
+    a0: float,
+    b0: float,
+    r0: float,
+    da: float,
+    db: float,
+    r_fraction: float = 0.1,
+    step: float = 1.0,
+) -> CirclePeak | None:
+    """The thesis' circle Hough ``a = x - r cos(t), b = y - r sin(t)`` over a bounded window.
+
+    Centres within ``(a0 +- da, b0 +- db)``, radii ``r0 (1 +- r_fraction)``, bins of
+    ``step`` (point units) on all three axes. Each point only samples the angles whose
+    centre can fall inside the window, at a spacing of about one bin.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.shape[0] == 0 or r0 <= 0:
+        return None
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
+    dr = r0 * r_fraction
+    n_a = 2 * int(np.ceil(da / step)) + 1
+    n_b = 2 * int(np.ceil(db / step)) + 1
+    n_r = 2 * int(np.ceil(dr / step)) + 1
+    a_min = a0 - (n_a // 2) * step
+    b_min = b0 - (n_b // 2) * step
+    radii = r0 + (np.arange(n_r) - n_r // 2) * step
+    radii = radii[radii > 0]
+    # angle from each point toward the window's centre, and the half-spread that can land inside
+    to_centre = np.arctan2(b0 - pts[:, 1], a0 - pts[:, 0])  # direction point -> centre
+    acc = np.zeros(n_a * n_b * n_r)
+    window = np.hypot(da, db) + step
+    for k, r in enumerate(radii):
+        spread = np.arcsin(min(1.0, window / r)) if r > window else np.pi
+        n_t = 2 * int(np.ceil(spread * r / step)) + 1
+        offsets = np.linspace(-spread, spread, n_t)
+        ang = to_centre[:, None] + offsets[None, :]  # (N, T): centre = point + r (cos, sin)
+        a = pts[:, :1] + r * np.cos(ang)
+        b = pts[:, 1:2] + r * np.sin(ang)
+        ai = np.rint((a - a_min) / step).astype(np.int64)
+        bi = np.rint((b - b_min) / step).astype(np.int64)
+        ok = (ai >= 0) & (ai < n_a) & (bi >= 0) & (bi < n_b)
+        if not ok.any():
+            continue
+        flat = (ai * n_b + bi) * n_r + k
+        acc += np.bincount(
+            flat[ok], weights=np.broadcast_to(w[:, None], a.shape)[ok], minlength=acc.size
+        )
+    acc = acc.reshape(n_a, n_b, n_r)
+    if not acc.any():
+        return None
+    _, (ia, ib, ir), v = _peak_refined(acc)
+    r_best = float(np.interp(ir, np.arange(len(radii)), radii)) if len(radii) > 1 else radii[0]
+    return CirclePeak(a_min + ia * step, b_min + ib * step, r_best, v)
+
+
+@dataclass(frozen=True)
+class ArcPeak:
+    """Strongest tangent-parametrised arc (mm, rad, 1/mm) and its (weighted) votes."""
+
+    shape: ArcShape
+    votes: float
+
+
+def hough_tangent_arcs(
+    local_points: np.ndarray,
+    weights: np.ndarray | None,
+    e_range: tuple[float, float],
+    e_step: float,
+    phi_range: tuple[float, float],
+    phi_step: float,
+    kappa_range: tuple[float, float],
+    kappa_step: float,
+    *,
+    min_distance: float = 3.0,
+) -> ArcPeak | None:
+    """Hough over arcs tangent-parametrised at the entry: ``(e, phi, kappa)`` boxes.
+
+    ``local_points`` (N, 2) in reference coordinates (mm along / across the expected
+    insertion direction, see :class:`navapp.tracking.curve.Reference`). Points closer
+    than ``min_distance`` mm to a candidate start point do not vote (any curvature
+    passes through them). Returns None when nothing votes inside the box.
+    """
+    q = np.asarray(local_points, dtype=np.float64)
+    if q.shape[0] == 0:
+        return None
+    w = np.ones(len(q)) if weights is None else np.asarray(weights, dtype=np.float64)
+    es = np.arange(e_range[0], e_range[1] + 0.5 * e_step, e_step)
+    phis = np.arange(phi_range[0], phi_range[1] + 0.5 * phi_step, phi_step)
+    n_k = int(np.floor((kappa_range[1] - kappa_range[0]) / kappa_step + 1e-9)) + 1
+    n_e, n_p = len(es), len(phis)
+    # kappa = 2 (d . n) / |d|^2 with d = q - (0, e), n = (-sin phi, cos phi)
+    dx = q[:, 0][:, None, None]  # (N, 1, 1)
+    dy = q[:, 1][:, None, None] - es[None, :, None]  # (N, E, 1)
+    r2 = dx * dx + dy * dy
+    dn = -dx * np.sin(phis)[None, None, :] + dy * np.cos(phis)[None, None, :]  # (N, E, P)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = 2.0 * dn / r2
+    ki = np.floor((kappa - kappa_range[0]) / kappa_step + 0.5)
+    ok = (ki >= 0) & (ki < n_k) & (r2 >= min_distance**2) & np.isfinite(kappa)
+    if not ok.any():
+        return None
+    flat = (
+        (np.arange(n_e)[None, :, None] * n_p + np.arange(n_p)[None, None, :]) * n_k
+        + ki.astype(np.int64)
+    )[ok]
+    votes = np.broadcast_to(w[:, None, None], kappa.shape)[ok]
+    acc = np.bincount(flat, weights=votes, minlength=n_e * n_p * n_k).reshape(n_e, n_p, n_k)
+    _, (ie, ip, ik), v = _peak_refined(acc)
+    return ArcPeak(
+        ArcShape(
+            float(e_range[0] + ie * e_step),
+            float(phi_range[0] + ip * phi_step),
+            float(kappa_range[0] + ik * kappa_step),
+        ),
+        v,
+    )
+
+
+@dataclass(frozen=True)
+class ArcFit:
+    """Weighted least-squares refit of a needle shape on the inlier pixels.
+
+    Attributes:
+        shape: refined shape (reference coordinates, mm, rad, 1/mm).
+        covariance: (3, 3) covariance of (e, phi, kappa); the kappa row and column are
+            zero when kappa was held fixed.
+        rms: weighted RMS lateral residual of the inliers (mm).
+        inliers: (N,) bool mask into the points given.
+        s: (N,) arc length (mm) of every point given along the refined shape.
+        lateral: (N,) signed lateral distance (mm) of every point from the refined shape.
+    """
+
+    shape: ArcShape
+    covariance: np.ndarray
+    rms: float
+    inliers: np.ndarray
+    s: np.ndarray
+    lateral: np.ndarray
+
+
+def fit_arc(
+    local_points: np.ndarray,
+    weights: np.ndarray,
+    initial: ArcShape,
+    *,
+    band_mm: float,
+    fit_kappa: bool,
+    correlation_mm: float = 1.0,
+    s_range: tuple[float, float] = (-np.inf, np.inf),
+    iterations: int = 4,
+) -> ArcFit | None:
+    """Gauss-Newton refit of ``initial`` on points within ``band_mm`` of the current shape.
+
+    Minimises ``sum w_i lateral_i^2`` over (e, phi[, kappa]); the inlier band is
+    re-selected each iteration and shrinks from ``band_mm`` to ``band_mm / 2`` once
+    the fit has moved onto the artifact. ``correlation_mm`` is the along-needle
+    distance over which neighbouring pixels are not independent (the artifact's
+    blur), used to scale the covariance: ``rms^2 (J^T W J)^-1`` with ``W`` normalised
+    to one independent sample per ``correlation_mm`` of covered length, so a wide,
+    blurred artifact is not mistaken for thousands of independent measurements.
+    """
+    q = np.asarray(local_points, dtype=np.float64)
+    w_all = np.asarray(weights, dtype=np.float64)
+    shape = initial
+    n_par = 3 if fit_kappa else 2
+    inl = np.zeros(len(q), dtype=bool)
+    s = lat = np.zeros(len(q))
+    jtj = None
+    for it in range(iterations):
+        s, lat = shape.coordinates_local(q)
+        band = band_mm if it == 0 else 0.5 * band_mm + 0.5 * band_mm / (it + 1)
+        inl = (np.abs(lat) <= band) & (s >= s_range[0]) & (s <= s_range[1])
+        if int(inl.sum()) < 2 * n_par + 2:
+            return None
+        si, yi, wi = s[inl], lat[inl], w_all[inl]
+        # d lateral / d (e, phi, kappa) ~ -(1, s, s^2 / 2) for small turning angles
+        jac = np.column_stack([np.ones_like(si), si, 0.5 * si * si][:n_par])
+        jw = jac * wi[:, None]
+        jtj = jac.T @ jw
+        try:
+            delta = np.linalg.solve(jtj, jw.T @ yi)
+        except np.linalg.LinAlgError:
+            return None
+        x = shape.vector
+        x[:n_par] += delta
+        shape = ArcShape.from_vector(x)
+        if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
+            break
+    s, lat = shape.coordinates_local(q)
+    band = 0.5 * band_mm
+    inl = (np.abs(lat) <= band) & (s >= s_range[0]) & (s <= s_range[1])
+    if int(inl.sum()) < 2 * n_par + 2:
+        return None
+    si, yi, wi = s[inl], lat[inl], w_all[inl]
+    wsum = float(wi.sum())
+    if wsum <= 0:
+        return None
+    rms = float(np.sqrt(np.sum(wi * yi * yi) / wsum))
+    covered = max(float(si.max() - si.min()), correlation_mm)
+    n_independent = covered / correlation_mm
+    wn = wi * (n_independent / wsum)
+    jac = np.column_stack([np.ones_like(si), si, 0.5 * si * si][:n_par])
+    jtj = jac.T @ (jac * wn[:, None])
+    cov = np.zeros((3, 3))
+    try:
+        cov[:n_par, :n_par] = rms * rms * np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        return None
+    return ArcFit(shape, cov, rms, inl, s, lat)

@@ -1,0 +1,135 @@
+"""Kalman filter over the needle's shape parameters (thesis section 3.2).
+
+filterpy's two levels: pure functions :func:`predict` and :func:`update` on arrays,
+and a small typed :class:`KalmanFilter` holding the state. The thesis' model is a
+random walk (``x_t^- = x_{t-1}``, ``P_t^- = P_{t-1} + Q``) with the detection as a
+direct measurement of (a subset of) the state; :func:`update` takes any linear ``H``.
+
+Gating: :func:`mahalanobis_squared` of the innovation with respect to its
+covariance ``S = H P H^T + R``; the tracker rejects a detection whose squared
+distance exceeds the chi-square quantile for its dimension, so a single wrong
+detection (a distractor, a gap) cannot drag the estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "CHI2_999",
+    "GatedUpdate",
+    "KalmanFilter",
+    "mahalanobis_squared",
+    "predict",
+    "update",
+]
+
+#: 99.9 % quantiles of the chi-square distribution for 1..4 degrees of freedom.
+CHI2_999 = {1: 10.828, 2: 13.816, 3: 16.266, 4: 18.467}
+
+
+def predict(x: np.ndarray, P: np.ndarray, Q: np.ndarray, F: np.ndarray | None = None):
+    """Time update: ``x^- = F x``, ``P^- = F P F^T + Q`` (F = identity by default).
+
+    ``x`` (n,), ``P`` (n, n), ``Q`` (n, n). Returns new arrays ``(x^-, P^-)``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    P = np.asarray(P, dtype=np.float64)
+    if F is None:
+        return x.copy(), P + Q
+    return F @ x, F @ P @ F.T + Q
+
+
+def innovation(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
+    """Innovation ``y = z - H x`` (m,) and its covariance ``S = H P H^T + R`` (m, m)."""
+    y = np.asarray(z, dtype=np.float64) - H @ x
+    S = H @ P @ H.T + R
+    return y, S
+
+
+def mahalanobis_squared(y: np.ndarray, S: np.ndarray) -> float:
+    """``y^T S^-1 y`` for an innovation ``y`` (m,) with covariance ``S`` (m, m)."""
+    return float(y @ np.linalg.solve(S, y))
+
+
+def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray | None = None):
+    """Measurement update with ``z = H x + noise(R)``; H = identity by default.
+
+    Uses the Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` so ``P`` stays
+    symmetric positive semi-definite. Returns new arrays ``(x^+, P^+)``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    P = np.asarray(P, dtype=np.float64)
+    if H is None:
+        H = np.eye(len(x))
+    y, S = innovation(x, P, z, R, H)
+    K = np.linalg.solve(S.T, (P @ H.T).T).T  # P H^T S^-1
+    x_new = x + K @ y
+    ikh = np.eye(len(x)) - K @ H
+    P_new = ikh @ P @ ikh.T + K @ R @ K.T
+    return x_new, 0.5 * (P_new + P_new.T)
+
+
+@dataclass(frozen=True)
+class GatedUpdate:
+    """Outcome of :meth:`KalmanFilter.gated_update`: accepted, squared distance, gate."""
+
+    accepted: bool
+    distance2: float
+    gate: float
+
+
+class KalmanFilter:
+    """A random-walk Kalman filter with Mahalanobis gating.
+
+    ``x0`` (n,) initial state, ``P0`` (n, n) its covariance, ``Q`` (n, n) process
+    noise per step. The state and covariance are exposed read-only (copies).
+    """
+
+    def __init__(self, x0, P0, Q) -> None:
+        self._x = np.array(x0, dtype=np.float64)
+        self._P = np.array(P0, dtype=np.float64)
+        self._Q = np.array(Q, dtype=np.float64)
+        n = len(self._x)
+        if self._P.shape != (n, n) or self._Q.shape != (n, n):
+            raise ValueError(f"P0 and Q must be {n}x{n}")
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._x.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._P.copy()
+
+    def predict(self, Q: np.ndarray | None = None) -> None:
+        self._x, self._P = predict(self._x, self._P, self._Q if Q is None else Q)
+
+    def distance2(self, z, R, H) -> float:
+        y, S = innovation(self._x, self._P, z, R, H)
+        return mahalanobis_squared(y, S)
+
+    def update(self, z, R, H=None) -> None:
+        self._x, self._P = update(self._x, self._P, z, R, H)
+
+    def gated_update(self, z, R, H, gate: float | None = None) -> GatedUpdate:
+        """Update only when the squared Mahalanobis distance is within ``gate``.
+
+        ``gate`` defaults to the 99.9 % chi-square quantile for the measurement's size.
+        """
+        H = np.atleast_2d(np.asarray(H, dtype=np.float64))
+        z = np.atleast_1d(np.asarray(z, dtype=np.float64))
+        R = np.atleast_2d(np.asarray(R, dtype=np.float64))
+        g = CHI2_999.get(len(z), 20.0) if gate is None else float(gate)
+        d2 = self.distance2(z, R, H)
+        if not np.isfinite(d2) or d2 > g:
+            return GatedUpdate(False, d2, g)
+        self.update(z, R, H)
+        return GatedUpdate(True, d2, g)
+
+    def reset(self, x, P) -> None:
+        """Replace state and covariance (re-initialisation, plane change)."""
+        self._x = np.array(x, dtype=np.float64)
+        self._P = np.array(P, dtype=np.float64)

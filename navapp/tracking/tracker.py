@@ -1,0 +1,547 @@
+"""``NeedleTracker``: the closed loop of thesis Figure 3.1 for one insertion.
+
+Per frame (:meth:`NeedleTracker.step`):
+
+1. prior: the robot's kinematics projected into the frame's plane
+   (:mod:`navapp.tracking.prior`); the filter's state lives in that plane's
+   reference frame (:mod:`navapp.tracking.curve`): ``x = (e, phi, kappa, b)`` with
+   ``b`` (mm) the difference between the image's and the robot's tip arc length.
+   The first frame starts from the kinematics with their uncertainty
+   (thesis section 3.2); a change of plane re-expresses the state through 3D;
+2. predict (random walk, ``P += Q``);
+3. ROI: a band around the predicted path up to the robot's depth plus a margin,
+   ``3 sigma`` of the predicted path wide (growing with depth), cropped;
+4. segmentation: black-hat inside the crop, robust level from ROI statistics;
+5. bounded Hough on the ROI's segmented pixels (lines: ``(rho, theta)``; arcs:
+   ``(e, phi, kappa)``), then a weighted least-squares refit;
+6. quality: the refit must cover enough of the expected length with a response
+   well above the ROI's background, otherwise there is no detection;
+7. Mahalanobis gate, Kalman update of the shape;
+8. tip: the artifact's end along the model, gated against the filter's ``b`` and
+   fused with the robot's depth (:mod:`navapp.tracking.tip`).
+
+No global state: every tracker owns its filter; nothing here imports Qt or VTK.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navapp.geometry import PlaneGeometry, normalize
+from navapp.sequence import Frame, Kinematics, TrackingSequence
+from navapp.tracking.curve import ArcShape
+from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_arcs
+from navapp.tracking.kalman import CHI2_999, KalmanFilter
+from navapp.tracking.prior import PlanePrior, project_kinematics
+from navapp.tracking.result import TipSource, TrackResult, TrackStatus
+from navapp.tracking.roi import RegionOfInterest, band_half_width, roi_around_path
+from navapp.tracking.segmentation import (
+    DarknessLevel,
+    darkness_level,
+    relative_darkness,
+    structuring_size_px,
+    valley_darkness,
+)
+from navapp.tracking.tip import find_artifact_end, fuse_tip, sample_along, tip_source_for_weight
+
+__all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
+
+_E, _PHI, _KAPPA, _B = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tuning of :class:`NeedleTracker`. Lengths mm, angles degrees unless noted.
+
+    Kinematic uncertainty (the filter's initial covariance, one standard deviation):
+        sigma_entry_mm: lateral error of the robot's entry point in the plane.
+        sigma_direction_deg: error of the insertion direction (the thesis' +-15 degree
+            Hough window is 3 sigma of the default 5).
+        sigma_radius_fraction: relative error of the robot's radius of curvature.
+        sigma_depth_mm: error of the robot's tip position along the needle (depth
+            bias, entry error along the needle).
+        depth_noise_mm: frame-to-frame noise of the robot's reported depth.
+    Process noise per frame (random walk): q_entry_mm, q_direction_deg,
+        q_kappa_per_mm, q_depth_mm.
+    Region of interest: roi_base_mm (half width at zero uncertainty), roi_sigmas,
+        roi_max_mm (cap), roi_ahead_mm (beyond the expected tip),
+        hough_max_direction_deg (never search wider than the thesis' 15 degrees).
+    Segmentation: background_width_mm (black-hat element, wider than the artifact),
+        noise_factor, peak_fraction (see :func:`darkness_level`).
+    Hough: e_step_mm, phi_step_deg, max_bins (per axis), max_voters (pixels).
+    Refit: fit_band_mm (inlier band half width), correlation_mm.
+    Detection quality: min_coverage (fraction of the expected length with inliers),
+        min_snr (median response along the refit over the ROI background, in noise
+        units), min_length_mm.
+    Tip: end_search_mm (window around the expected tip), void_tip_offset_mm (known
+        calibration: the void ends this far past the real tip, 0 if unknown),
+        sigma_end_floor_mm.
+    Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
+    Status: lost_after_missed (consecutive frames without detection before ``lost``).
+    """
+
+    sigma_entry_mm: float = 3.0
+    sigma_direction_deg: float = 5.0
+    sigma_radius_fraction: float = 0.15
+    sigma_depth_mm: float = 4.0
+    depth_noise_mm: float = 0.3
+    q_entry_mm: float = 0.05
+    q_direction_deg: float = 0.05
+    q_kappa_per_mm: float = 2e-5
+    q_depth_mm: float = 0.05
+    roi_base_mm: float = 2.5
+    roi_sigmas: float = 3.0
+    roi_max_mm: float = 20.0
+    roi_ahead_mm: float = 10.0
+    hough_max_direction_deg: float = 15.0
+    background_width_mm: float = 8.0
+    smooth_mm: float = 0.35
+    background_gap_mm: float = 1.0
+    noise_factor: float = 3.0
+    background_quantile: float = 95.0
+    e_step_mm: float = 0.4
+    phi_step_deg: float = 0.4
+    max_bins: int = 17
+    max_voters: int = 1200
+    fit_band_mm: float = 2.5
+    correlation_mm: float = 1.5
+    min_coverage: float = 0.7
+    min_snr: float = 8.0
+    null_offsets_mm: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+    score_quantile: float = 50.0
+    min_null_spread: float = 0.1
+    response: str = "valley"
+    valley_offset_mm: float = 3.0
+    min_contrast: float = 0.5
+    min_length_mm: float = 5.0
+    end_search_mm: float = 8.0
+    void_tip_offset_mm: float = 0.0
+    sigma_end_floor_mm: float = 0.25
+    lost_after_missed: int = 40
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """One frame's detection before the filter.
+
+    ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
+    and ``snr`` the quality figures; ``roi``, ``response`` (the ROI crop's black-hat)
+    and ``level`` are kept for the tip search.
+    """
+
+    shape: ArcShape
+    covariance: np.ndarray
+    coverage: float
+    snr: float
+    rms_mm: float
+    roi: RegionOfInterest
+    response: np.ndarray
+    level: DarknessLevel
+
+
+def _same_geometry(a: PlaneGeometry | None, b: PlaneGeometry) -> bool:
+    if a is None:
+        return False
+    return (
+        a.shape == b.shape
+        and np.allclose(a.origin, b.origin, atol=1e-6)
+        and np.allclose(a.row_direction, b.row_direction, atol=1e-9)
+        and np.allclose(a.column_direction, b.column_direction, atol=1e-9)
+        and np.allclose(a.pixel_spacing, b.pixel_spacing, atol=1e-9)
+    )
+
+
+class NeedleTracker:
+    """Tracks one needle insertion frame by frame.
+
+    ``kinematics``: the robot's view (entry, direction, optional curvature, depth per
+    frame instance). Frames may change plane and size between steps.
+    """
+
+    def __init__(self, kinematics: Kinematics, config: TrackerConfig | None = None) -> None:
+        self.kinematics = kinematics
+        self.config = config or TrackerConfig()
+        self.curved = kinematics.curvature is not None
+        self._filter: KalmanFilter | None = None
+        self._prior: PlanePrior | None = None
+        self._missed = 0
+        self._last_depth: float | None = None
+        self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
+
+    # ---------------------------------------------------------------- set-up
+    def _initial_covariance(self, prior: PlanePrior) -> np.ndarray:
+        c = self.config
+        sk = c.sigma_radius_fraction * abs(prior.kappa) + 1e-5 if self.curved else 1e-9
+        return np.diag(
+            [
+                c.sigma_entry_mm**2,
+                math.radians(c.sigma_direction_deg) ** 2,
+                sk**2,
+                c.sigma_depth_mm**2,
+            ]
+        )
+
+    def _process_noise(self) -> np.ndarray:
+        c = self.config
+        qk = c.q_kappa_per_mm if self.curved else 0.0
+        return np.diag(
+            [c.q_entry_mm**2, math.radians(c.q_direction_deg) ** 2, qk**2, c.q_depth_mm**2]
+        )
+
+    def _prior_for(self, geometry: PlaneGeometry) -> PlanePrior:
+        if self._prior is not None and _same_geometry(self._prior.geometry, geometry):
+            return self._prior
+        prior = project_kinematics(self.kinematics, geometry, max(self._max_depth, 10.0))
+        if self._filter is None:
+            x0 = np.array([0.0, 0.0, prior.kappa, 0.0])
+            self._filter = KalmanFilter(x0, self._initial_covariance(prior), self._process_noise())
+        elif self._prior is not None:
+            self._reexpress(self._prior, prior)
+        self._prior = prior
+        return prior
+
+    def _reexpress(self, old: PlanePrior, new: PlanePrior) -> None:
+        """Carry the state from ``old``'s plane to ``new``'s through patient coordinates."""
+        f = self._filter
+        x = f.x
+        shape = ArcShape.from_vector(x[:3])
+        s = np.linspace(0.0, max(old.arc_length(self._max_depth), 10.0), 32)
+        uv_old = shape.points_plane(old.reference, s)
+        pts = old.geometry.plane_to_patient(uv_old)
+        uv_new, _ = new.geometry.patient_to_plane(pts)
+        local = new.reference.to_local(uv_new)
+        # least-squares lateral offset ~ e + phi x + kappa x^2 / 2 in the new reference
+        xs, ys = local[:, 0], local[:, 1]
+        cols = [np.ones_like(xs), xs] + ([0.5 * xs * xs] if self.curved else [])
+        coef, *_ = np.linalg.lstsq(np.column_stack(cols), ys, rcond=None)
+        x_new = x.copy()
+        x_new[_E], x_new[_PHI] = coef[0], math.atan(coef[1])
+        x_new[_KAPPA] = coef[2] if self.curved else 0.0
+        P = f.P + np.diag(np.diag(self._initial_covariance(new))) * 0.25
+        f.reset(x_new, P)
+
+    # ------------------------------------------------------------------ step
+    def step(self, frame: Frame) -> TrackResult:
+        """Track the needle in ``frame``; returns this frame's :class:`TrackResult`."""
+        t0 = time.perf_counter()
+        depth = self._depth_for(frame.instance)
+        prior = self._prior_for(frame.geometry)
+        f = self._filter
+        f.predict()
+        x_pred, P_pred = f.x, f.P
+        pred_shape = ArcShape.from_vector(x_pred[:3])
+        kind = "arc" if self.curved else "line"
+        prediction_model = pred_shape.to_model(prior.reference, prior.geometry, kind)
+        s_kin = prior.arc_length(depth)
+
+        detection = None
+        if prior.visible_in_plane:
+            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
+
+        accepted = False
+        if detection is not None:
+            n = 3 if self.curved else 2
+            H = np.eye(4)[:n]
+            z = detection.shape.vector[:n]
+            gate = f.gated_update(z, detection.covariance[:n, :n], H, CHI2_999[n])
+            accepted = gate.accepted
+
+        # tip along the (updated) model
+        shape = ArcShape.from_vector(f.x[:3])
+        fused_arc = s_kin + f.x[_B]
+        source = TipSource.KINEMATICS
+        detection_tip_px = None
+        if accepted:
+            end = self._artifact_end(detection, prior, shape, s_kin + f.x[_B])
+            fused_arc, source = self._fuse_end(end, s_kin)
+            self._missed = 0
+            status = TrackStatus.TRACKED
+        else:
+            self._missed += 1
+            status = TrackStatus.PREDICTED
+            pb = f.P[_B, _B]
+            source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
+        if detection is not None:
+            det_uv = detection.shape.points_plane(prior.reference, [fused_arc])[0]
+            detection_tip_px = prior.geometry.plane_to_pixel(det_uv)[0]
+        tip_uv = shape.points_plane(prior.reference, [fused_arc])[0]
+        tan_uv = shape.tangents_plane(prior.reference, [fused_arc])[0]
+        tip_px = prior.geometry.plane_to_pixel(tip_uv)[0]
+        if self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
+            tip_px[0], tip_px[1], margin=-20.0
+        ):
+            status = TrackStatus.LOST
+        elapsed = (time.perf_counter() - t0) * 1000.0
+        detection_model = (
+            detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
+        )
+        if status is TrackStatus.LOST:
+            return TrackResult(
+                frame.instance,
+                status,
+                None,
+                None,
+                None,
+                None,
+                detection_model,
+                prediction_model,
+                TipSource.KINEMATICS,
+                depth,
+                elapsed,
+            )
+        tip_lps = prior.geometry.plane_to_patient(tip_uv)[0]
+        direction = normalize(prior.geometry.plane_direction_to_patient(tan_uv)[0])
+        model = shape.to_model(prior.reference, prior.geometry, kind)
+        return TrackResult(
+            frame.instance,
+            status,
+            tip_lps,
+            tip_px,
+            direction,
+            model,
+            detection_model,
+            prediction_model,
+            source,
+            depth,
+            elapsed,
+            detection_tip_pixel=detection_tip_px,
+        )
+
+    def _depth_for(self, instance: int) -> float:
+        try:
+            depth = self.kinematics.depth_at(instance)
+        except Exception:
+            if self._last_depth is None:
+                raise
+            depth = self._last_depth
+        self._last_depth = depth
+        return depth
+
+    # ------------------------------------------------------------- detection
+    def _detect(
+        self,
+        frame: Frame,
+        prior: PlanePrior,
+        shape: ArcShape,
+        P: np.ndarray,
+        s_tip: float,
+    ) -> Detection | None:
+        c = self.config
+        geometry = prior.geometry
+        spacing = min(geometry.pixel_spacing)
+        se, sp, sk = (math.sqrt(max(P[i, i], 0.0)) for i in (_E, _PHI, _KAPPA))
+        sb = math.sqrt(max(P[_B, _B], 0.0))
+        s_end = s_tip + max(c.roi_ahead_mm, 3.0 * sb)
+        if s_end < c.min_length_mm:
+            return None
+        base = c.roi_base_mm
+
+        def half_width(s):
+            return band_half_width(s, base, se, sp, sk, c.roi_sigmas, c.roi_max_mm)
+
+        k_px = structuring_size_px(c.background_width_mm, spacing)
+        roi = roi_around_path(
+            geometry, prior.reference, shape, s_end, half_width, pad_px=k_px // 2 + 1
+        )
+        if roi is None:
+            return None
+        crop = roi.crop(frame.pixels)
+        response = self._response(crop, prior, shape, s_tip, spacing)
+        stats_step = max(1, round(1.0 / spacing))  # about one sample per mm^2
+        rr, cc = np.mgrid[0 : roi.rows : stats_step, 0 : roi.cols : stats_step]
+        grid = np.column_stack([rr.ravel(), cc.ravel()]).astype(np.float64)
+        gs, gl = roi.local_coordinates(grid)
+        # local background: the crop around the band, outside it
+        outside = ~roi.contains(gs, gl + np.sign(gl) * c.background_gap_mm)
+        if outside.sum() < 20:
+            return None
+        samples = response[rr.ravel()[outside], cc.ravel()[outside]]
+        level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
+        if not level.usable:
+            return None
+        rows_i, cols_i = np.nonzero(response > level.level)
+        if len(rows_i) < 10:
+            return None
+        cand = np.column_stack([rows_i, cols_i]).astype(np.float64)
+        cs, cl = roi.local_coordinates(cand)
+        keep = roi.contains(cs, cl)
+        if keep.sum() < 10:
+            return None
+        sr, sc = geometry.pixel_spacing
+        uv = np.column_stack([(cand[keep, 1] + roi.col0) * sc, (cand[keep, 0] + roi.row0) * sr])
+        local = prior.reference.to_local(uv)
+        weights = response[rows_i[keep], cols_i[keep]] - level.level
+        peak = self._hough(local, weights, shape, se, sp, sk)
+        if peak is None:
+            return None
+        fit = fit_arc(
+            local,
+            weights,
+            peak,
+            band_mm=c.fit_band_mm,
+            fit_kappa=self.curved,
+            correlation_mm=c.correlation_mm,
+            s_range=(-1.0, s_end),
+        )
+        if fit is None:
+            return None
+        return self._quality(fit, response, roi, prior, level, s_tip)
+
+    def _response(self, crop, prior: PlanePrior, shape: ArcShape, s_tip: float, spacing: float):
+        c = self.config
+        if c.response == "black-hat":
+            k_px = structuring_size_px(c.background_width_mm, spacing)
+            return relative_darkness(crop, k_px, c.smooth_mm / spacing)
+        # the valley detector looks across the expected path's mean direction
+        mid = shape.tangents_plane(prior.reference, [0.5 * max(s_tip, 1.0)])[0]
+        sr, sc = prior.geometry.pixel_spacing
+        t_px = np.array([mid[0] / sc, mid[1] / sr])
+        normal_px = np.array([-t_px[1], t_px[0]])
+        return valley_darkness(
+            crop, normal_px, c.valley_offset_mm / spacing, c.smooth_mm / spacing, c.min_contrast
+        )
+
+    def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
+        c = self.config
+        if len(local) > c.max_voters:
+            order = np.argsort(weights)[::-1][: c.max_voters]
+            local, weights = local[order], weights[order]
+        e_half = max(c.roi_sigmas * se, 2.0 * c.e_step_mm)
+        p_half = min(
+            max(c.roi_sigmas * sp, math.radians(2.0 * c.phi_step_deg)),
+            math.radians(c.hough_max_direction_deg),
+        )
+        e_step = max(c.e_step_mm, 2.0 * e_half / (c.max_bins - 1))
+        p_step = max(math.radians(c.phi_step_deg), 2.0 * p_half / (c.max_bins - 1))
+        if not self.curved:
+            # the SHT in the reference frame: theta = 90 deg + phi, rho = e cos(phi)
+            peak = hough_lines_bounded(
+                local,
+                weights,
+                rho0=shape.e * math.cos(shape.phi),
+                theta0=math.pi / 2 + shape.phi,
+                drho=e_half,
+                dtheta=p_half,
+                rho_step=e_step,
+                theta_step=p_step,
+            )
+            if peak is None:
+                return None
+            phi = peak.theta - math.pi / 2
+            return ArcShape(peak.rho / math.cos(phi), phi, 0.0)
+        k_half = max(c.roi_sigmas * sk, 1e-4)
+        n_k = min(c.max_bins, 9)
+        k_step = 2.0 * k_half / (n_k - 1)
+        peak = hough_tangent_arcs(
+            local,
+            weights,
+            (shape.e - e_half, shape.e + e_half),
+            e_step,
+            (shape.phi - p_half, shape.phi + p_half),
+            p_step,
+            (shape.kappa - k_half, shape.kappa + k_half),
+            k_step,
+        )
+        return None if peak is None else peak.shape
+
+    def _line_scores(self, response, roi: RegionOfInterest, prior: PlanePrior, shape, s_max):
+        """Response along ``shape`` and along parallel copies shifted sideways (the null).
+
+        Returns the profile (M,) along the shape (max over +-0.6 mm) and the
+        ``score_quantile`` of the profile of every shifted copy (K,).
+        """
+        c = self.config
+        s = np.arange(0.0, s_max, 0.5)
+        offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
+        lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
+        grid = sample_along(
+            response, (roi.row0, roi.col0), prior.geometry, prior.reference, shape, s, lateral
+        )
+        with np.errstate(all="ignore"):
+            prof = np.nanmax(grid[:, :3], axis=1)
+            null = np.nanpercentile(grid[:, 3:], c.score_quantile, axis=0)
+        return prof, null[np.isfinite(null)]
+
+    def _quality(self, fit, response, roi, prior, level, s_tip) -> Detection | None:
+        """Accept the refit when its response stands out from parallel lines beside it."""
+        c = self.config
+        s_check = max(min(s_tip, roi.s_end_mm), c.min_length_mm)
+        prof, null = self._line_scores(response, roi, prior, fit.shape, s_check)
+        valid = np.isfinite(prof)
+        if valid.sum() < 4 or len(null) < 4:
+            return None
+        score = float(np.percentile(prof[valid], c.score_quantile))
+        centre = float(np.median(null))
+        spread = max(
+            1.4826 * float(np.median(np.abs(null - centre))), c.min_null_spread * level.scale
+        )
+        snr = (score - centre) / spread
+        above = valid & (prof > centre + 2.0 * spread)
+        coverage = float(above.sum()) / max(len(prof), 1)
+        self._last_quality = (coverage, snr, score, centre, spread)
+        if coverage < c.min_coverage or snr < c.min_snr:
+            return None
+        inl_s = fit.s[fit.inliers]
+        if float(inl_s.max() - inl_s.min()) < c.min_length_mm:
+            return None
+        cov = fit.covariance.copy()
+        floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
+        cov[np.diag_indices(3)] += floor
+        return Detection(fit.shape, cov, coverage, snr, fit.rms, roi, response, level)
+
+    # ------------------------------------------------------------------- tip
+    def _artifact_end(self, det: Detection, prior: PlanePrior, shape: ArcShape, s_expected):
+        """The artifact's end near ``s_expected`` in the detection's response; None if unseen."""
+        c = self.config
+        roi = det.roi
+        lo = max(s_expected - c.end_search_mm - 15.0, 0.0)
+        hi = min(s_expected + c.end_search_mm + 2.0, roi.s_end_mm)
+        if hi - lo < 4.0:
+            return None
+        s = np.arange(lo, hi, 0.5)
+        lateral = np.array([-0.6, 0.0, 0.6])
+        grid = sample_along(
+            det.response, (roi.row0, roi.col0), prior.geometry, prior.reference, shape, s, lateral
+        )
+        with np.errstate(all="ignore"):
+            prof = np.nanmax(grid, axis=1)
+        return find_artifact_end(
+            s,
+            prof,
+            s_expected,
+            c.end_search_mm,
+            det.level.background,
+            det.level.noise,
+            sigma_floor_mm=c.sigma_end_floor_mm,
+        )
+
+    def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
+        """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
+        c = self.config
+        f = self._filter
+        x, P = f.x, f.P
+        kin_arc = s_kin + x[_B]
+        kin_var = P[_B, _B] + c.depth_noise_mm**2
+        if end is None:
+            return kin_arc, tip_source_for_weight(1.0 - P[_B, _B] / c.sigma_depth_mm**2)
+        img_arc = end.arc_mm - c.void_tip_offset_mm
+        img_var = end.sigma_mm**2
+        H = np.array([[0.0, 0.0, 0.0, 1.0]])
+        gate = f.gated_update([img_arc - s_kin], [[img_var + c.depth_noise_mm**2]], H, CHI2_999[1])
+        if not gate.accepted:
+            return kin_arc, TipSource.KINEMATICS
+        fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
+        return fused.arc_mm, fused.source
+
+
+def track_sequence(
+    sequence: TrackingSequence, config: TrackerConfig | None = None
+) -> list[TrackResult]:
+    """Run a fresh :class:`NeedleTracker` over every frame of ``sequence``, in order."""
+    tracker = NeedleTracker(sequence.kinematics, config)
+    return [tracker.step(frame) for frame in sequence.frames()]
