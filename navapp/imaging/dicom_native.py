@@ -93,6 +93,8 @@ def _explicit_header(data: bytes, pos: int, end: int) -> tuple[int, int, bytes, 
         raise _Unsupported
     group, element = _TAG.unpack_from(data, pos)
     vr = data[pos + 4 : pos + 6]
+    if not (vr.isalpha() and vr.isupper()):
+        raise _Unsupported  # not explicit VR after all (a mislabelled file): pydicom copes
     if vr in _LONG_VRS:
         if pos + 12 > end:
             raise _Unsupported
