@@ -44,6 +44,16 @@ def register(subparsers) -> None:
         metavar="S",
         help="multiply the joint speed limits (8 mm/s, 10 deg/s, 5 mm/s) by S (1)",
     )
+    p.add_argument(
+        "--auto-insert",
+        type=float,
+        default=None,
+        metavar="MM_PER_S",
+        help=(
+            "after each MOVE_TO_TARGET arrival, simulate the needle being inserted to the "
+            "target depth at this speed (default: off; the needle moves only on request)"
+        ),
+    )
     p.set_defaults(func=run_sim_robot)
 
     s = subparsers.add_parser(
@@ -137,6 +147,8 @@ def run_sim_robot(args, stop: threading.Event | None = None) -> int:
         raise InputError(f"--speed-scale {args.speed_scale}: must be positive")
     if not args.stream_rate > 0:
         raise InputError(f"--stream-rate {args.stream_rate}: must be positive")
+    if args.auto_insert is not None and not args.auto_insert > 0:
+        raise InputError(f"--auto-insert {args.auto_insert}: must be positive (mm/s)")
     base = SpeedLimits()
     speeds = SpeedLimits(
         base.base_mm_s * args.speed_scale,
@@ -148,6 +160,7 @@ def run_sim_robot(args, stop: threading.Event | None = None) -> int:
         port,
         kinematics=NeedleGuideKinematics(speeds=speeds),
         stream_rate_hz=args.stream_rate,
+        auto_insert_mm_s=args.auto_insert,
     )
     _start(robot.start, args.host, port, "sim-robot")
     last = {"phase": None}

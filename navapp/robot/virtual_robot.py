@@ -154,6 +154,10 @@ class VirtualRobot:
         kinematics: the robot's model (default :class:`NeedleGuideKinematics`).
         stream_rate_hz: CURRENT_POSITION stream rate while moving.
         needle_diameter_mm: reported in :class:`NeedleState`.
+        auto_insert_mm_s: when set, simulate the operator inserting the needle to the
+            target depth at this speed once a MOVE_TO_TARGET move has arrived (the
+            robot stays in MOVE_TO_TARGET; STOP / EMERGENCY halt it like any motion).
+            For stand-alone demos, where nobody can call :meth:`insert`.
         clock: monotonic seconds, for motion timing.
     """
 
@@ -165,6 +169,7 @@ class VirtualRobot:
         kinematics: NeedleGuideKinematics | None = None,
         stream_rate_hz: float = 20.0,
         needle_diameter_mm: float = 1.2,
+        auto_insert_mm_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.kinematics = kinematics or NeedleGuideKinematics()
@@ -172,6 +177,9 @@ class VirtualRobot:
             raise ValueError(f"stream rate must be positive, got {stream_rate_hz}")
         self._period = 1.0 / float(stream_rate_hz)
         self._needle_diameter = float(needle_diameter_mm)
+        if auto_insert_mm_s is not None and not auto_insert_mm_s > 0:
+            raise ValueError(f"auto-insertion speed must be positive, got {auto_insert_mm_s}")
+        self._auto_insert = auto_insert_mm_s
         self._clock = clock
         self._server = IgtlServer(host=host, port=port)
         self._lock = threading.RLock()
@@ -664,6 +672,9 @@ class VirtualRobot:
                             last = self._position_messages_locked(streaming=True)
                         for msg in last:
                             self._broadcast(msg, None)
+                        if self._auto_insert is not None:
+                            started = self.insert_to_target(self._auto_insert)
+                            log.info("simulated insertion after arrival: %s", started.reason)
                     log.info("%s motion finished at %s", kind, self._joints)
                     self._notify()
                     break
