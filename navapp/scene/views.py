@@ -385,9 +385,12 @@ class SliceView:
         camera.SetPosition(*position.tolist())
         camera.SetViewUp(*self._axes[:, 1].tolist())
         camera.SetParallelScale(self._field_of_view_mm / 2.0)
+        # Only what lies within the slab around the plane is drawn (the image, just
+        # behind the plane, always is). Camera-moving interactor styles would reset
+        # this range: a GUI pans and zooms through pan(), zoom(), set_view_centre().
         d = self.CAMERA_DISTANCE_MM
-        near_offset = max(self._slab_mm, 2.0 * self.IMAGE_OFFSET_MM)
-        camera.SetClippingRange(d - self._slab_mm, d + near_offset)
+        behind = max(self._slab_mm, 2.0 * self.IMAGE_OFFSET_MM)
+        camera.SetClippingRange(d - self._slab_mm, d + behind)
 
     def close(self) -> None:
         """Drop the props and inputs (the renderers must not be hosted any more)."""
