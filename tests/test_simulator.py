@@ -45,7 +45,7 @@ def test_thesis_painter_is_a_black_band_blurred_4_by_3():
     path = NeedlePath(np.array([20.0, 60.0]), 0.0)  # horizontal needle along row 60
     canvas = render_thesis_needle(shape, path, 150.0, 4.0, (4.0, 3.0))
     assert canvas.dtype == np.uint8
-    assert canvas[0, 0] == 255 and canvas[60, 12] < 250  # blur reaches a few px past the end
+    assert canvas[0, 0] == 255 and canvas[60, 16] < 250  # blur reaches a few px past the end
     centre = canvas[60, 100]
     assert 100 < centre < 200  # a 4 px line blurred with sigma 3 across never gets near black
     column = canvas[:, 100].astype(float)
@@ -56,6 +56,9 @@ def test_thesis_painter_is_a_black_band_blurred_4_by_3():
     assert 7 <= half.size <= 9
     unblurred = render_thesis_needle(shape, path, 150.0, 4.0, (0.0, 0.0))
     assert unblurred[60, 100] == 0 and unblurred[55, 100] == 255
+    # flat ends: the black stops at the insertion depth (column 20 + 150), not a cap beyond it
+    assert unblurred[60, 169] == 0 and unblurred[60, 171] == 255
+    assert unblurred[60, 21] == 0 and unblurred[60, 19] == 255
 
 
 def test_default_is_the_thesis_protocol():

@@ -191,6 +191,7 @@ class FrameEvaluation:
     tip_error_px: tuple[float, float] | None
     detection_error: tuple[float, ...] | None
     filter_error: tuple[float, ...] | None
+    detection_tip_error_px: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -269,6 +270,9 @@ class EvaluationReport:
                         None if f.detection_error is None else list(f.detection_error)
                     ),
                     "filter_error": None if f.filter_error is None else list(f.filter_error),
+                    "detection_tip_error_px": (
+                        None if f.detection_tip_error_px is None else list(f.detection_tip_error_px)
+                    ),
                 }
                 for f in self.frames
             ],
@@ -318,7 +322,11 @@ def evaluate(
         time_ms = float(r.time_ms) if r is not None else float("nan")
         depth = sequence.kinematics.depth_at(inst)
         tip_lps = None if r is None else getattr(r, "tip_lps", None)
-        tip_err = tip_px = None
+        tip_err = tip_px = det_tip_px = None
+        det_tip = getattr(r, "detection_tip_pixel", None) if r is not None else None
+        if tf is not None and det_tip is not None:
+            true_px = _header_geometry(path).patient_to_pixel(tf.tip)[0][0]
+            det_tip_px = (float(det_tip[0] - true_px[0]), float(det_tip[1] - true_px[1]))
         if tf is not None and tip_lps is not None:
             tip_err = float(np.linalg.norm(np.asarray(tip_lps, dtype=np.float64) - tf.tip))
             tip_pixel = getattr(r, "tip_pixel", None)
@@ -349,6 +357,7 @@ def evaluate(
                 tip_px,
                 det_err,
                 filt_err,
+                det_tip_px,
             )
         )
     if spacing is None:
@@ -497,13 +506,29 @@ def write_plots(report: EvaluationReport, folder: str | Path) -> list[Path]:
         save(fig, f"error_{name}.png")
 
     tips = [f for f in frames if f.tip_error_px is not None and f.visible]
+    det_tips = [f.detection_tip_error_px for f in frames if f.detection_tip_error_px and f.visible]
     fig = Figure(figsize=(5.5, 5.5))
     ax = fig.add_subplot()
-    for status, style in (("tracked", "b+"), ("predicted", "r.")):
+    if det_tips:
+        pts = np.array(det_tips)
+        ax.plot(
+            pts[:, 0],
+            pts[:, 1],
+            "o",
+            mfc="none",
+            mec="tab:blue",
+            ms=5,
+            label=f"needle detection ({len(pts)})",
+        )
+    for status, style in (("tracked", "r+"), ("predicted", "m.")):
         pts = np.array([f.tip_error_px for f in tips if f.status == status])
         if pts.size:
-            ax.plot(pts[:, 0], pts[:, 1], style, ms=5, label=f"{status} ({len(pts)})")
-    lim = max([2.0] + [abs(v) for f in tips for v in f.tip_error_px if math.isfinite(v)])
+            ax.plot(pts[:, 0], pts[:, 1], style, ms=6, label=f"filter, {status} ({len(pts)})")
+    lim = max(
+        [2.0]
+        + [abs(v) for f in tips for v in f.tip_error_px if math.isfinite(v)]
+        + [abs(v) for t in det_tips for v in t if math.isfinite(v)]
+    )
     lim = min(lim * 1.1, 60.0)
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
@@ -515,7 +540,7 @@ def write_plots(report: EvaluationReport, folder: str | Path) -> list[Path]:
     ax.set_title(
         f"tip error, RMSE {_num(report.tip_rmse_mm)} mm (pixel {report.pixel_spacing_mm:g} mm)"
     )
-    if tips:
+    if tips or det_tips:
         ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     save(fig, "tip_error_scatter.png")

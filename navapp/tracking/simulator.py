@@ -5,8 +5,8 @@ images (section 3.3.1, Figure 3.6), implemented as written:
 
 1. a white canvas (255) the size of the MR frame;
 2. a black needle painted from the insertion point at the insertion angle to the
-   insertion depth, ``needle_diameter_mm`` wide (1.41 mm = 4 px at 0.352 mm), with
-   anti-aliased edges (coverage of each pixel by the needle's disc-swept band);
+   insertion depth, ``needle_diameter_mm`` wide (1.41 mm = 4 px at 0.352 mm): a band
+   with anti-aliased sides and flat ends, so the black stops exactly at the real tip;
 3. a Gaussian blur with sigma 4 px along x (columns) and 3 px along y (rows);
    the blurred canvas is rounded to 8 bits, as ImageJ does for 8-bit images;
 4. composited over the real MR frame (mapped to 0..255) "ignoring the white pixels":
@@ -322,7 +322,8 @@ def render_thesis_needle(
     """Figure 3.6 steps 1-3: the blurred needle canvas, uint8 (rows, columns), white = 255.
 
     The needle is painted black with anti-aliased edges (pixel coverage of the
-    ``diameter_px`` band around the centreline segment), then blurred with sigma
+    ``diameter_px`` band around the centreline, flat ends at arc lengths 0 and
+    ``length_px``), then blurred with sigma
     (x, y) = ``blur_sigma_px`` and rounded to 8 bits.
     """
     sx, sy = blur_sigma_px
@@ -334,10 +335,11 @@ def render_thesis_needle(
     margin = diameter_px + max(kx, ky)
     rs, cs = _grid_box(path, length_px, margin, shape)
     rr, cc = np.mgrid[rs, cs].astype(np.float64)
-    d = path.distance(cc, rr, length_px)
-    coverage = np.clip(diameter_px / 2.0 + 0.5 - d, 0.0, 1.0)
+    s, t = path.coordinates(cc, rr)
+    # a band of the needle's width with flat ends at the entry and at the insertion depth
+    coverage = np.clip(diameter_px / 2.0 + 0.5 - np.abs(t), 0.0, 1.0)
+    coverage *= np.clip(s + 0.5, 0.0, 1.0) * np.clip(length_px + 0.5 - s, 0.0, 1.0)
     if gaps:
-        s, _ = path.coordinates(cc, rr)
         coverage = coverage * (1.0 - (1.0 - _shaft_mask(s, gaps, length_px)) / 0.85)
     patch = (255.0 * (1.0 - coverage)).astype(np.float32)
     if sx > 0 or sy > 0:
