@@ -267,10 +267,15 @@ def test_move_streams_positions_then_reports_arrival(no_thread_leak):
         time.sleep(0.1)  # the last CURRENT_POSITION follows the status
         assert len(seen) >= 5
         tips = np.array([p.tip_lps for p in seen])
-        # The guide moves at the speed limit, so the stream shows intermediate positions.
-        steps = np.linalg.norm(np.diff(tips, axis=0), axis=1)
-        assert steps.max() < 15.0
         aligned = calibration() @ robot.kinematics.forward(goal.with_depth(0.0))
+        home = calibration() @ robot.kinematics.forward(JointState())
+        # The guide moves at the speed limit, so the stream shows positions on the way.
+        on_the_way = [
+            t
+            for t in tips
+            if np.linalg.norm(t - home[:3, 3]) > 1.0 and np.linalg.norm(t - aligned[:3, 3]) > 1.0
+        ]
+        assert len(on_the_way) >= 3
         assert np.allclose(seen[-1].tip_lps, aligned[:3, 3], atol=1e-3)
         poll = ok(link.poll_position())
         assert np.allclose(poll.pose_lps[:3, 3], aligned[:3, 3], atol=1e-3)
