@@ -265,11 +265,14 @@ def test_non_dicom_files_are_ignored_and_counted(tmp_path):
     write_dicom_series(vol, tmp_path, _options())
     (tmp_path / "notes.txt").write_text("scan notes\n")
     (tmp_path / "thumbnail.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(200))
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "empty").write_bytes(b"")
     loaded = load_volume(tmp_path)
     assert loaded.shape == vol.shape
-    assert any(w.startswith("2 non-DICOM file(s) ignored") for w in loaded.metadata.warnings)
+    assert any(w.startswith("3 non-DICOM file(s) ignored") for w in loaded.metadata.warnings)
     scan = scan_dicom_folder(tmp_path)
-    assert sorted(Path(p).name for p in scan.non_dicom_files) == ["notes.txt", "thumbnail.png"]
+    names = sorted(Path(p).name for p in scan.non_dicom_files)
+    assert names == ["empty", "notes.txt", "thumbnail.png"]
 
 
 def test_folder_without_images_is_an_input_error(tmp_path):

@@ -2,9 +2,10 @@
 
 How a folder becomes a volume (:func:`load_dicom_folder`):
 
-1. Every file under the folder (recursively, sorted by path) is read once with
-   pydicom (``force`` off). Files without the DICOM preamble are *not DICOM*: they
-   are ignored and counted in the warnings. DICOM files without an image (DICOMDIR,
+1. Every file under the folder (recursively, sorted by path) is read once
+   (``force`` off). Files without the 128-byte preamble and ``DICM`` prefix are *not
+   DICOM* (this includes old ACR-NEMA style files without a preamble): they are
+   ignored and counted in the warnings. DICOM files without an image (DICOMDIR,
    structured reports...) are ignored and counted too. A file that starts like
    DICOM but cannot be parsed is *unreadable*: loading refuses, naming it (it may be
    a slice of the wanted series).
@@ -182,7 +183,13 @@ def _read(path: Path, *, pixels: bool) -> Header | None:
     from the same bytes.
     """
     try:
-        data = path.read_bytes()
+        with path.open("rb") as fh:
+            head = fh.read(132)
+            if len(head) < 132 or head[128:132] != b"DICM":
+                # No DICOM preamble: pydicom (force off) would refuse it too. Checked
+                # before reading the rest, so a large foreign file costs nothing.
+                return None
+            data = head + fh.read()
     except OSError as exc:
         raise UnreadableFileError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     native = read_native_header(path, data)
