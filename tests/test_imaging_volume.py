@@ -119,3 +119,10 @@ def test_with_metadata_keeps_voxels():
     assert renamed.metadata.series_description == "renamed"
     assert renamed.metadata.modality == "MR"
     assert np.shares_memory(renamed.voxels, vol.voxels)
+
+
+def test_volumes_compare_and_hash_by_identity():
+    vol = _oblique_volume()
+    same_data = Volume(vol.voxels, vol.ijk_to_lps, vol.metadata)
+    assert vol == vol and vol != same_data
+    assert len({vol, same_data}) == 2

@@ -69,7 +69,7 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Volume:
     """A 3D image placed in patient space.
 
@@ -79,6 +79,9 @@ class Volume:
         ijk_to_lps: (4, 4) float64 affine: homogeneous (i, j, k, 1) -> LPS mm, where
             i = column, j = row, k = slice. Read-only.
         metadata: :class:`VolumeMetadata`.
+
+    Volumes compare and hash by identity (comparing arrays element-wise is not what
+    ``==`` should do for a 50 MB image).
 
     Construction converts ``voxels`` to float32 (copying only when needed: a float32
     C-contiguous array is shared, so the caller must not modify it afterwards) and
