@@ -296,3 +296,31 @@ def test_clear_volume_leaves_the_actors(released_scene):
     red = is_red(image)
     assert red.any()
     assert image[~red].max() < 60  # black background (and the anti-aliased disc edge)
+
+
+def test_a_view_renders_the_same_in_a_window_it_does_not_own(released_scene):
+    """A GUI hosts view.renderers in its own window (e.g. QVTKRenderWindowInteractor's,
+    with two layers): the picture is the scene's offscreen one."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
+    from vtkmodules.vtkRenderingOpenGL2 import vtkOSOpenGLRenderWindow
+
+    scene = planned_scene(released_scene)
+    view = scene.views["sagittal"]
+    host = vtkOSOpenGLRenderWindow()
+    host.SetOffScreenRendering(1)
+    host.SetSize(*view.size)
+    host.SetNumberOfLayers(2)
+    for renderer in view.renderers:
+        host.AddRenderer(renderer)
+    host.Render()
+    pixels = vtkUnsignedCharArray()
+    host.GetPixelData(0, 0, view.size[0] - 1, view.size[1] - 1, 0, pixels, 0)
+    hosted = vtk_to_numpy(pixels).reshape(view.size[1], view.size[0], 3)[::-1].copy()
+    for renderer in view.renderers:
+        host.RemoveRenderer(renderer)
+    host.Finalize()
+    del host
+    offscreen = scene.render_to_array("sagittal")
+    assert is_red(hosted).any()  # the target marker is there
+    assert image_difference(hosted, offscreen).mean_abs_difference < 0.5
