@@ -501,3 +501,20 @@ def test_slice_origins_off_a_line_are_refused(tmp_path):
     copy_with_changes(paths[2], paths[2], ImagePositionPatient=moved)
     with pytest.raises(DicomSeriesError, match=r"do not lie on one line: .*IM00003\.dcm"):
         load_volume(tmp_path)
+
+
+def test_oblique_series_agrees_with_simpleitk(tmp_path):
+    sitk = pytest.importorskip("SimpleITK")
+    vol = _small_volume(shape=(7, 9, 11))
+    rotation = _rotation([-0.4, 0.7, 0.2], 41.0)
+    names = [f"f{n:02d}.dcm" for n in range(7)]
+    random.Random(9).shuffle(names)
+    write_dicom_series(vol, tmp_path, _options(), rotation=rotation, file_names=names)
+    ours = load_volume(tmp_path)
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(reader.GetGDCMSeriesFileNames(str(tmp_path)))
+    image = reader.Execute()
+    np.testing.assert_allclose(ours.origin, image.GetOrigin(), atol=1e-4)
+    np.testing.assert_allclose(ours.spacing, image.GetSpacing(), atol=1e-4)
+    np.testing.assert_allclose(ours.direction, np.reshape(image.GetDirection(), (3, 3)), atol=1e-5)
+    np.testing.assert_allclose(ours.voxels, sitk.GetArrayFromImage(image), atol=1e-3)
