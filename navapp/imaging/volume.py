@@ -169,7 +169,11 @@ class Volume:
 
     @property
     def direction(self) -> np.ndarray:
-        """(3, 3) LPS unit vectors of the i, j, k axes as columns."""
+        """(3, 3) LPS unit vectors of the i, j, k axes as columns.
+
+        Orthonormal for scanner data, except a DICOM series acquired with gantry tilt,
+        whose k column leans (the loader warns); NIfTI sforms may also be sheared.
+        """
         return self.ijk_to_lps[:3, :3] / self.spacing
 
     @property
