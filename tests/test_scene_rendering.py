@@ -107,6 +107,21 @@ def test_oblique_axial_slice_matches_the_reference(released_scene, tmp_path):
     compare_to_reference(image, "axial_oblique_blobs", REFERENCES, output_dir=tmp_path)
 
 
+def test_real_anatomy_from_an_installed_wheel_matches_the_reference(tmp_path):
+    """nibabel's anatomical.nii (a real T1 brain, RAS-ordered voxels) through the real
+    loader, with the view labels: the picture checked by eye when stored (frontal horns
+    at the top of the axial view, the genu of the corpus callosum on the sagittal
+    view's left)."""
+    nibabel = pytest.importorskip("nibabel")
+    from navapp.imaging import load_volume
+
+    path = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
+    with Scene(view_size=(128, 128)) as scene:
+        scene.set_volume(load_volume(path))
+        image = scene.compose_four_views()
+    compare_to_reference(image, "four_views_anatomical", REFERENCES, output_dir=tmp_path)
+
+
 def test_compare_to_reference_reports_and_saves_a_difference(tmp_path, monkeypatch):
     monkeypatch.delenv("NAVAPP_UPDATE_REFERENCES", raising=False)
     reference = np.zeros((20, 30, 3), np.uint8)
