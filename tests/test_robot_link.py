@@ -530,3 +530,37 @@ def test_simulated_insertion_reports_depth_over_time(no_thread_leak):
     finally:
         link.close()
         robot.stop()
+
+
+def test_injected_clocks_make_outcomes_deterministic(robot):
+    entries = []
+    ids = iter(f"T{i:03d}" for i in range(100))
+    link = RobotLink(
+        "127.0.0.1",
+        robot.port,
+        clock=lambda: 100.0,
+        wall_clock=lambda: 1_700_000_000.0,
+        query_ids=lambda: next(ids),
+    )
+    link.add_log_listener(entries.append)
+    try:
+        assert link.connect(5)
+        out = ok(link.start_up())
+        assert out.elapsed_s == 0.0 and out.query_id == "T000"
+        ok(link.poll_position())
+        assert link.position.time_s == 100.0
+        assert entries and all(e.time_s == 1_700_000_000.0 for e in entries)
+    finally:
+        link.close()
+
+
+def test_frozen_clock_still_times_out(no_thread_leak):
+    with IgtlServer("127.0.0.1", 0, stale_after_s=None) as silent:
+        link = RobotLink("127.0.0.1", silent.port, timeout_s=0.2, clock=lambda: 5.0)
+        try:
+            assert link.connect(5)
+            assert link.start_up().timed_out
+            assert link.poll_position().timed_out
+            assert link.send_calibration(np.eye(4)).timed_out
+        finally:
+            link.close()

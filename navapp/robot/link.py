@@ -462,10 +462,10 @@ class RobotLink:
         poll = StringMessage(CURRENT_POSITION, CURRENT_POSITION, timestamp=self._wall())
         if not self._send(poll, log_it=False):
             return self._not_connected("CURRENT_POSITION", "", log_it=False)
-        deadline = t0 + wait
+        deadline = time.monotonic() + wait
         with self._position_event:
             while self._position_seq == seq:
-                remaining = deadline - self._clock()
+                remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 self._position_event.wait(remaining)
@@ -558,6 +558,7 @@ class RobotLink:
                 self._client.clear(CURRENT_STATUS)
                 self._client.clear(phase.value)
             t0 = self._clock()
+            deadline = time.monotonic() + wait
             if not self._send(StringMessage(CMD_PREFIX + qid, phase.value, timestamp=self._wall())):
                 return self._not_connected(phase.value, qid)
             waited = [ack]
@@ -577,7 +578,7 @@ class RobotLink:
                             or m.device_name == phase.value
                         )
                     ),
-                    max(0.0, t0 + wait - self._clock()),
+                    _left(deadline),
                 )
             else:
                 status = self._client.wait_for_any(
@@ -586,7 +587,7 @@ class RobotLink:
                         and m.device_name == CURRENT_STATUS
                         and not (m.ok and m.error_name == Workphase.EMERGENCY.value)
                     ),
-                    max(0.0, t0 + wait - self._clock()),
+                    _left(deadline),
                 )
             if status is None:
                 return self._timeout(
@@ -610,7 +611,7 @@ class RobotLink:
                 waited.append(phase.value)
                 ready = self._wait(
                     phase.value,
-                    max(0.0, t0 + wait - self._clock()),
+                    _left(deadline),
                     lambda m: isinstance(m, StatusMessage),
                 )
                 if ready is None:
@@ -661,6 +662,7 @@ class RobotLink:
             if want_pose:
                 self._client.clear(REACHABLE_TARGET)
             t0 = self._clock()
+            deadline = time.monotonic() + wait
             if not self._send(TransformMessage(prefix + qid, m, timestamp=self._wall())):
                 return self._not_connected(command, qid)
             waited = [ack]
@@ -672,7 +674,7 @@ class RobotLink:
             waited.append(status_name)
             status = self._wait(
                 status_name,
-                max(0.0, t0 + wait - self._clock()),
+                _left(deadline),
                 lambda x: isinstance(x, StatusMessage),
             )
             if status is None:
@@ -684,7 +686,7 @@ class RobotLink:
                 waited.append(REACHABLE_TARGET)
                 reach = self._wait(
                     REACHABLE_TARGET,
-                    max(0.0, t0 + wait - self._clock()),
+                    _left(deadline),
                     lambda x: isinstance(x, TransformMessage),
                 )
                 if reach is None:
@@ -708,9 +710,9 @@ class RobotLink:
 
     def _wait(self, device: str, timeout: float, accept: Callable) -> object | None:
         """Wait for a message of ``device`` that ``accept`` takes (others of that name are skipped)."""
-        deadline = self._clock() + timeout
+        deadline = time.monotonic() + timeout
         while True:
-            msg = self._client.wait_for(device, max(0.0, deadline - self._clock()))
+            msg = self._client.wait_for(device, _left(deadline))
             if msg is None:
                 return None
             if accept(msg):
@@ -836,6 +838,11 @@ class RobotLink:
             self._position_event.notify_all()
         for cb in listeners:
             _call(cb, pos)
+
+
+def _left(deadline: float) -> float:
+    """Seconds left before a ``time.monotonic()`` deadline (never negative)."""
+    return max(0.0, deadline - time.monotonic())
 
 
 class _NoLock:
