@@ -24,6 +24,7 @@ import json
 import logging
 import os
 import platform
+import resource
 import socket
 import statistics
 import subprocess
@@ -217,22 +218,32 @@ def image_throughput_cross_process(kind: str, frames: int) -> dict:
         text=True,
         cwd=ROOT,
     )
+    children_before = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
         assert proc.stdout.readline().strip() == "ready"
+        cpu0 = time.process_time()
         if kind == "navapp":
             got, dt = receive_navapp(port, frames)
         else:
             got, dt = receive_pyigtl(port, frames)
+        receiver_cpu = time.process_time() - cpu0
         proc.wait(60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    sender_cpu = (children.ru_utime + children.ru_stime) - (
+        children_before.ru_utime + children_before.ru_stime
+    )
     return {
         "frames_sent": frames,
         "frames_received": got,
         "seconds": dt,
         "fps": (got - 1) / dt if got > 1 else 0.0,
+        # CPU seconds per frame sent (sender, whole process) and per frame received.
+        "sender_cpu_ms_per_frame": 1e3 * sender_cpu / frames,
+        "receiver_cpu_ms_per_frame": 1e3 * receiver_cpu / max(got, 1),
     }
 
 
@@ -265,6 +276,24 @@ def image_throughput_same_process(frames: int) -> dict:
         server.stop()
     dt = t_last - t_first
     return {"frames_sent": frames, "frames_received": got, "seconds": dt, "fps": (got - 1) / dt}
+
+
+def crcmod_speed(repeats: int) -> dict | None:
+    """The same CRC with crcmod's C extension (what pyigtl uses), for scale."""
+    try:
+        import crcmod
+    except ImportError:
+        return None
+    fn = crcmod.mkCrcFun(0x142F0E1EBA9EA3693, rev=False, initCrc=0, xorOut=0)
+    body = frame_pixels().tobytes()
+    assert fn(body) == crc64(body)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(body)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
 
 
 def median_trial(trials: list[dict]) -> dict:
@@ -330,6 +359,7 @@ def main(argv: list[str]) -> int:
     results["image_same_process"] = {"navapp": median_trial(trials["same"])}
     results["image_trials"] = trials
     results["crc64"] = crc_speed(20 if args.quick else 50)
+    results["crc64_crcmod_c_extension"] = crcmod_speed(20 if args.quick else 50)
     results["machine"]["load_average_at_end"] = os.getloadavg()
 
     rt, ic = results["round_trip"], results["image_cross_process"]
@@ -341,6 +371,8 @@ def main(argv: list[str]) -> int:
         "fps_navapp_over_pyigtl": fps_ratio,
     }
 
+    cm = results["crc64_crcmod_c_extension"]
+    crcm = f"{cm['median_ms']:.2f} ms, {cm['mb_per_s']:.0f} MB/s" if cm else "-"
     lines = [
         "| measurement | navapp.igtl | pyigtl | ratio | target |",
         "|---|---|---|---|---|",
@@ -352,10 +384,14 @@ def main(argv: list[str]) -> int:
         f"({ic['navapp']['frames_received']}/{ic['navapp']['frames_sent']} frames) | "
         f"{ic['pyigtl']['fps']:.0f} ({ic['pyigtl']['frames_received']}/"
         f"{ic['pyigtl']['frames_sent']} frames) | {fps_ratio:.1f}x | >= 200 |",
+        f"| CPU per frame: sender / receiver (ms) | {ic['navapp']['sender_cpu_ms_per_frame']:.1f} / "
+        f"{ic['navapp']['receiver_cpu_ms_per_frame']:.1f} (CRC checked) | "
+        f"{ic['pyigtl']['sender_cpu_ms_per_frame']:.1f} / "
+        f"{ic['pyigtl']['receiver_cpu_ms_per_frame']:.1f} (no CRC check) | - | - |",
         f"| 576x584 uint16 frames/s, both ends in one process | {same['fps']:.0f} "
         f"({same['frames_received']}/{same['frames_sent']}) | - | - | - |",
         f"| CRC-64 of one frame (672,768 bytes) | {results['crc64']['median_ms']:.2f} ms, "
-        f"{results['crc64']['mb_per_s']:.0f} MB/s | - | - | - |",
+        f"{results['crc64']['mb_per_s']:.0f} MB/s (numpy) | {crcm} (crcmod C extension) | - | - |",
     ]
     load = results["machine"]["load_average_at_start"][0]
     lines.append(f"\n(load average {load:.1f} on {os.cpu_count()} CPUs when it started)")

@@ -80,6 +80,14 @@ def test_fast_crc_equals_bytewise(size):
     assert crc64(data) == crc64_bytewise(data)
 
 
+def test_crc_matches_crcmod_across_passes():
+    crcmod = pytest.importorskip("crcmod")  # pyigtl's CRC (a C extension)
+    reference = crcmod.mkCrcFun(0x142F0E1EBA9EA3693, rev=False, initCrc=0, xorOut=0)
+    data = np.random.default_rng(7).integers(0, 256, 3 * 2**20 + 5, dtype=np.uint8).tobytes()
+    assert crc64(data) == reference(data)
+    assert crc64(data[: 1_048_576 + 128]) == reference(data[: 1_048_576 + 128])
+
+
 def test_crc_continues_across_chunks():
     data = os.urandom(300_000)
     whole = crc64(data)
