@@ -171,13 +171,15 @@ def run_sim_robot(args, stop: threading.Event | None = None) -> int:
             log.info("phase %s, joints %s", snap.phase.value, snap.joints)
 
     robot.add_listener(on_change)
-    print(
-        f"navapp sim-robot: virtual robot on {args.host}:{robot.port} (Ctrl-C to stop)",
-        file=sys.stderr,
-        flush=True,
-    )
     try:
+        print(
+            f"navapp sim-robot: virtual robot on {args.host}:{robot.port} (Ctrl-C to stop)",
+            file=sys.stderr,
+            flush=True,
+        )
         _wait_for_interrupt(stop)
+    except KeyboardInterrupt:
+        pass
     finally:
         robot.stop()
     print("navapp sim-robot: stopped", file=sys.stderr, flush=True)
@@ -258,16 +260,18 @@ def run_sim_scanner(args, stop: threading.Event | None = None) -> int:
             streaming=args.start,
         )
     _start(scanner.start, args.host, port, "sim-scanner")
-    if robot_link is not None:
-        robot_link.connect(timeout=1.0)  # keeps trying in the background
-        robot_link.start_polling(10.0)
-    print(
-        f"navapp sim-scanner: scanner bridge on {args.host}:{scanner.port} (Ctrl-C to stop)",
-        file=sys.stderr,
-        flush=True,
-    )
     try:
+        if robot_link is not None:
+            robot_link.connect(timeout=1.0)  # keeps trying in the background
+            robot_link.start_polling(10.0)
+        print(
+            f"navapp sim-scanner: scanner bridge on {args.host}:{scanner.port} (Ctrl-C to stop)",
+            file=sys.stderr,
+            flush=True,
+        )
         _wait_for_interrupt(stop)
+    except KeyboardInterrupt:
+        pass
     finally:
         if robot_link is not None:
             robot_link.close()
