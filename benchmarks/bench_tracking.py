@@ -137,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             "cv2": cv2.__version__,
             "numpy": np.__version__,
             "threads": "cv2.setNumThreads(1), OMP/OPENBLAS/MKL_NUM_THREADS=1",
+            "cpus": os.cpu_count(),
+            "load_average_at_start": list(os.getloadavg()),
         },
         "frames_per_sequence": frames_n,
         "sequences": {},
@@ -202,10 +204,13 @@ def main(argv: list[str] | None = None) -> int:
                     f"| {'1.00' if key == 'navapp' else _f(ratio, '.1f') + 'x'} |"
                 )
 
+    out["machine"]["load_average_at_end"] = list(os.getloadavg())
     print(
         f"\nTracking, {frames_n} frames per sequence, 576x584 at 0.352 mm, one core "
-        f"({out['machine']['processor']}, Python {out['machine']['python']}, OpenCV "
-        f"{cv2.__version__})\n"
+        f"({out['machine']['processor']}, {os.cpu_count()} CPUs, load average "
+        f"{out['machine']['load_average_at_start'][0]:.1f} at start and "
+        f"{out['machine']['load_average_at_end'][0]:.1f} at end, Python "
+        f"{out['machine']['python']}, OpenCV {cv2.__version__})\n"
     )
     print(
         "| sequence | tracker | frames | tip RMSE mm | p95 mm | max mm | tracked/predicted/lost "

@@ -46,7 +46,7 @@ writes a navapp-sequence/1 folder.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -666,7 +666,3 @@ def simulate_sequence(config: SimulationConfig | None = None) -> SimulatedSequen
         invisible=frozenset(i + 1 for i in invisible),
     )
 
-
-def with_frames(config: SimulationConfig, frames: int) -> SimulationConfig:
-    """``config`` with another frame count (handy for quick runs)."""
-    return replace(config, frames=frames)
