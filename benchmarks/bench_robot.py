@@ -82,6 +82,39 @@ def navapp_phase_and_poll(n: int) -> tuple[dict, dict]:
     return summarise(phase), summarise(poll)
 
 
+def navapp_emergency_while_moving(n: int) -> dict:
+    """EMERGENCY round trip (ACK + CURRENT_STATUS) sent while the robot moves.
+
+    The robot halts on the socket reader thread before it answers, so this bounds
+    the time from the user's click to motors off, loopback included.
+    """
+    from navapp.robot.kinematics import JointState
+
+    robot = VirtualRobot().start()
+    link = RobotLink("127.0.0.1", robot.port, stale_after_s=None)
+    samples = []
+    try:
+        assert link.connect(5.0)
+        for step in (link.start_up, link.calibration):
+            assert step().accepted
+        assert link.send_calibration(np.eye(4)).accepted
+        assert link.planning().accepted and link.targeting().accepted
+        far = robot.kinematics.forward(JointState(45.0, -45.0, 25.0, 25.0, 50.0))
+        assert link.send_target(far).accepted
+        for _ in range(n):
+            assert link.move_to_target().accepted  # from TARGETING, then back from EMERGENCY
+            time.sleep(0.02)
+            assert robot.snapshot().moving
+            t0 = time.perf_counter()
+            out = link.emergency()
+            samples.append(time.perf_counter() - t0)
+            assert out.accepted and not robot.snapshot().moving
+    finally:
+        link.close()
+        robot.stop()
+    return summarise(samples)
+
+
 def pyigtl_phase(n: int) -> dict:
     import pyigtl
 
@@ -191,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     n_img = 10 if args.quick else 40
 
     phase, poll = navapp_phase_and_poll(n)
+    emergency = navapp_emergency_while_moving(20 if args.quick else 60)
     peer_phase = pyigtl_phase(max(20, n // 3))
     volume = make_phantom()
     plane = oblique_plane(volume.center_lps + np.array([5.0, -3.0, 2.0]))
@@ -202,6 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = [
         ("BRP phase request (3 answers), median ms", phase, peer_phase, "pyigtl"),
         ("position poll, median ms", poll, peer_phase, "pyigtl phase exchange"),
+        (
+            "EMERGENCY while moving (halted + 2 answers), median ms",
+            emergency,
+            peer_phase,
+            "pyigtl phase exchange",
+        ),
         ("reslice 256x256 oblique, median ms", ours, theirs, "vtkImageReslice"),
     ]
     print("| measurement | navapp | peer | peer name | navapp / peer |")
@@ -218,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "phase_request": {"navapp": phase, "pyigtl": peer_phase},
         "position_poll": {"navapp": poll},
+        "emergency_while_moving": {"navapp": emergency},
         "reslice_256": {"navapp": ours, "vtk": theirs, "max_abs_difference": max_diff},
         "quick": args.quick,
     }
