@@ -363,3 +363,47 @@ def test_close_and_stop_from_listeners_do_not_deadlock(no_thread_leak):
     finally:
         client.close()
         srv.stop()
+
+
+def test_reader_thread_ends_when_its_client_leaves(server):
+    before = {t.name for t in threading.enumerate()}
+    client = connect(server)
+    assert wait_until(lambda: len(threading.enumerate()) >= len(before) + 2)
+    readers = [t for t in threading.enumerate() if t.name.startswith("igtl-test-server-127")]
+    assert len(readers) == 1
+    client.close()
+    assert wait_until(lambda: not server.clients)
+    readers[0].join(TIMEOUT)
+    assert not readers[0].is_alive()  # no thread left behind (pyigtl's spins here)
+    assert {t.name for t in threading.enumerate()} == before
+
+
+def test_server_can_restart_after_stop(no_thread_leak):
+    srv = IgtlServer(port=0, stale_after_s=None)
+    with srv:
+        first = srv.port
+        with IgtlClient(port=first, stale_after_s=None) as c:
+            c.send(StringMessage("A", "1"))
+            assert srv.wait_for("A", TIMEOUT).text == "1"
+    with srv:  # starts again (a new ephemeral port, since it was created with 0)
+        with IgtlClient(port=srv.port, stale_after_s=None) as c:
+            c.send(StringMessage("A", "2"))
+            assert srv.wait_for("A", TIMEOUT).text == "2"
+
+
+def test_connections_beyond_max_clients_are_refused(no_thread_leak):
+    srv = IgtlServer(port=0, stale_after_s=None, max_clients=2).start()
+    clients = [IgtlClient(port=srv.port, stale_after_s=None, reconnect=False) for _ in range(2)]
+    try:
+        for c in clients:
+            assert c.connect(TIMEOUT)
+        assert wait_until(lambda: len(srv.clients) == 2)
+        with socket.create_connection(("127.0.0.1", srv.port), timeout=TIMEOUT) as extra:
+            assert extra.recv(1) == b""  # closed by the server
+        clients[0].send(StringMessage("STILL", "served"))
+        assert srv.wait_for("STILL", TIMEOUT).text == "served"
+        assert srv.stats.peers_dropped == 1
+    finally:
+        for c in clients:
+            c.close()
+        srv.stop()

@@ -575,6 +575,8 @@ class IgtlServer(_Endpoint):
         stale_after_s: the link is STALE when no client sent anything for this long
             (None: never).
         max_queued: per-device queue length before the oldest is dropped.
+        max_clients: connections beyond this many are closed at once (each one
+            costs a thread).
         version: header version of sent messages (1, or 2 to carry metadata).
         name: used in log lines.
     """
@@ -589,6 +591,7 @@ class IgtlServer(_Endpoint):
         send_timeout_s: float = 5.0,
         stale_after_s: float | None = 2.0,
         max_queued: int = 1000,
+        max_clients: int = 32,
         version: int = 1,
         name: str = "server",
     ) -> None:
@@ -596,6 +599,7 @@ class IgtlServer(_Endpoint):
             name, max_body_size, read_timeout_s, send_timeout_s, stale_after_s, max_queued
         )
         self.host = host
+        self.max_clients = int(max_clients)
         self._requested_port = int(port)
         self._version = version
         self._listen: socket.socket | None = None
@@ -748,6 +752,14 @@ class IgtlServer(_Endpoint):
                 self._add_connection(sock, f"{addr[0]}:{addr[1]}")
 
     def _add_connection(self, sock: socket.socket, peer: str) -> None:
+        with self._conns_lock:
+            active = sum(1 for c in self._conns.values() if c.alive)
+        if active >= self.max_clients:
+            log.warning("%s: refusing %s: already %d clients", self.name, peer, active)
+            self._stats.add("peers_dropped")
+            with contextlib.suppress(OSError):
+                sock.close()
+            return
         conn = _Connection(sock, peer, self)
         thread = threading.Thread(
             target=self._reader, args=(conn,), name=f"igtl-{self.name}-{peer}", daemon=True
