@@ -564,3 +564,52 @@ def test_frozen_clock_still_times_out(no_thread_leak):
             assert link.send_calibration(np.eye(4)).timed_out
         finally:
             link.close()
+
+
+def test_robot_that_acknowledges_but_never_reports_status(no_thread_leak):
+    """ACK_<id> arrives, CURRENT_STATUS never does: the outcome names what was missing."""
+    with IgtlServer("127.0.0.1", 0, stale_after_s=None) as half:
+
+        def ack_only(message, peer):
+            if isinstance(message, StringMessage) and message.device_name.startswith("CMD_"):
+                half.send(StringMessage("ACK_" + message.device_name[4:], message.text), peer)
+            elif isinstance(message, TransformMessage) and message.device_name.startswith("TGT_"):
+                half.send(TransformMessage("ACK_" + message.device_name[4:], message.matrix_lps))
+
+        half.add_listener(ack_only)
+        link = RobotLink("127.0.0.1", half.port, timeout_s=0.3)
+        try:
+            assert link.connect(5)
+            out = link.start_up()
+            assert out.timed_out and "CURRENT_STATUS" in out.message
+            assert out.waited_for == ("ACK_" + out.query_id, "CURRENT_STATUS")
+            out = link.send_target(np.eye(4))
+            assert out.timed_out and "TARGET" in out.message
+            assert link.phase is W.UNDEFINED
+        finally:
+            link.close()
+
+
+def test_answers_go_to_the_asking_client_and_motion_to_all(no_thread_leak):
+    robot = make_robot(SpeedLimits(base_mm_s=100, angle_deg_s=100, insertion_mm_s=100))
+    a = RobotLink("127.0.0.1", robot.port)
+    b = RobotLink("127.0.0.1", robot.port)
+    try:
+        assert a.connect(5) and b.connect(5)
+        b_positions = []
+        b.add_position_listener(b_positions.append)
+        drive_to(a, robot, W.TARGETING)
+        assert b.phase is W.UNDEFINED  # a's answers were not sent to b
+        assert b_positions == []
+        ok(a.send_target(reachable_target(robot, calibration(), JointState(20, 10, 5, 5, 30))))
+        ok(a.move_to_target(wait_arrival=True, timeout=5.0))
+        time.sleep(0.1)
+        assert len(b_positions) >= 2  # the CURRENT_POSITION stream reaches every client
+        assert b.phase is W.MOVE_TO_TARGET  # it saw the STATUS MOVE_TO_TARGET broadcast
+        # b can stop the robot too: any client may.
+        ok(b.stop())
+        assert robot.phase is W.STOP
+    finally:
+        a.close()
+        b.close()
+        robot.stop()
