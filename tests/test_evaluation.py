@@ -120,6 +120,9 @@ def test_tip_errors_statuses_and_times(straight):
     report = evaluate(seq, results)
     assert report.tip_rmse_mm == pytest.approx(0.5)
     assert report.tip_p95_mm == pytest.approx(0.5) and report.tip_max_mm == pytest.approx(0.5)
+    # the offset along the frame's rows splits into along/across the 40-degree needle
+    assert report.tip_along_mean_mm == pytest.approx(0.5 * math.cos(math.radians(40)))
+    assert report.tip_lateral_rmse_mm == pytest.approx(0.5 * math.sin(math.radians(40)))
     assert report.tip_frames == 12 - len(hidden)
     assert report.invisible_frames == len(hidden)
     # every hidden frame was (wrongly) reported tracked

@@ -192,6 +192,7 @@ class FrameEvaluation:
     detection_error: tuple[float, ...] | None
     filter_error: tuple[float, ...] | None
     detection_tip_error_px: tuple[float, float] | None = None
+    tip_along_mm: float | None = None  # signed, along the true tangent (> 0: past the tip)
 
 
 @dataclass(frozen=True)
@@ -233,6 +234,9 @@ class EvaluationReport:
     tip_p95_mm: float | None
     tip_max_mm: float | None
     tip_frames: int
+    tip_along_mean_mm: float | None
+    tip_along_rmse_mm: float | None
+    tip_lateral_rmse_mm: float | None
     status_counts: dict[str, int]
     visible_frames: int
     invisible_frames: int
@@ -250,6 +254,9 @@ class EvaluationReport:
             "tip_p95_mm": self.tip_p95_mm,
             "tip_max_mm": self.tip_max_mm,
             "tip_frames": self.tip_frames,
+            "tip_along_mean_mm": self.tip_along_mean_mm,
+            "tip_along_rmse_mm": self.tip_along_rmse_mm,
+            "tip_lateral_rmse_mm": self.tip_lateral_rmse_mm,
             "status_counts": dict(self.status_counts),
             "visible_frames": self.visible_frames,
             "invisible_frames": self.invisible_frames,
@@ -265,6 +272,7 @@ class EvaluationReport:
                     "depth_mm": f.depth_mm,
                     "time_ms": f.time_ms,
                     "tip_error_mm": f.tip_error_mm,
+                    "tip_along_mm": f.tip_along_mm,
                     "tip_error_px": None if f.tip_error_px is None else list(f.tip_error_px),
                     "detection_error": (
                         None if f.detection_error is None else list(f.detection_error)
@@ -322,13 +330,15 @@ def evaluate(
         time_ms = float(r.time_ms) if r is not None else float("nan")
         depth = sequence.kinematics.depth_at(inst)
         tip_lps = None if r is None else getattr(r, "tip_lps", None)
-        tip_err = tip_px = det_tip_px = None
+        tip_err = tip_px = det_tip_px = tip_along = None
         det_tip = getattr(r, "detection_tip_pixel", None) if r is not None else None
         if tf is not None and det_tip is not None:
             true_px = _header_geometry(path).patient_to_pixel(tf.tip)[0][0]
             det_tip_px = (float(det_tip[0] - true_px[0]), float(det_tip[1] - true_px[1]))
         if tf is not None and tip_lps is not None:
-            tip_err = float(np.linalg.norm(np.asarray(tip_lps, dtype=np.float64) - tf.tip))
+            delta = np.asarray(tip_lps, dtype=np.float64) - tf.tip
+            tip_err = float(np.linalg.norm(delta))
+            tip_along = float(delta @ tf.direction)
             tip_pixel = getattr(r, "tip_pixel", None)
             if tip_pixel is not None:
                 g = _header_geometry(path)
@@ -358,6 +368,7 @@ def evaluate(
                 det_err,
                 filt_err,
                 det_tip_px,
+                tip_along,
             )
         )
     if spacing is None:
@@ -367,6 +378,16 @@ def evaluate(
         f.tip_error_mm for f in evaluations if f.visible and f.tip_error_mm is not None
     ]
     errors = np.asarray(visible_errors, dtype=np.float64)
+    along = np.asarray(
+        [f.tip_along_mm for f in evaluations if f.visible and f.tip_along_mm is not None]
+    )
+    lateral_sq = np.asarray(
+        [
+            max(f.tip_error_mm**2 - f.tip_along_mm**2, 0.0)
+            for f in evaluations
+            if f.visible and f.tip_along_mm is not None
+        ]
+    )
     counts = {s: 0 for s in ("tracked", "predicted", "lost")}
     for f in evaluations:
         counts[f.status] = counts.get(f.status, 0) + 1
@@ -394,6 +415,9 @@ def evaluate(
         tip_p95_mm=float(np.percentile(errors, 95)) if errors.size else None,
         tip_max_mm=float(errors.max()) if errors.size else None,
         tip_frames=int(errors.size),
+        tip_along_mean_mm=float(along.mean()) if along.size else None,
+        tip_along_rmse_mm=_rms(list(along)),
+        tip_lateral_rmse_mm=float(np.sqrt(lateral_sq.mean())) if lateral_sq.size else None,
         status_counts=counts,
         visible_frames=sum(f.visible for f in evaluations),
         invisible_frames=sum(not f.visible for f in evaluations),
@@ -429,6 +453,8 @@ def format_report(report: EvaluationReport) -> str:
         f"tip error over {report.tip_frames} visible frames with a tip: "
         f"RMSE {_num(report.tip_rmse_mm)} mm, p95 {_num(report.tip_p95_mm)} mm, "
         f"max {_num(report.tip_max_mm)} mm",
+        f"  along the needle: mean {_num(report.tip_along_mean_mm)} mm (> 0 past the tip), "
+        f"RMS {_num(report.tip_along_rmse_mm)} mm; across: RMS {_num(report.tip_lateral_rmse_mm)} mm",
         f"status: tracked {c.get('tracked', 0)}, predicted {c.get('predicted', 0)}, "
         f"lost {c.get('lost', 0)}; visible frames lost {report.visible_lost}",
         f"frames without a visible needle reported tracked: {report.invisible_tracked} "
