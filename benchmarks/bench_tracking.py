@@ -99,6 +99,8 @@ def score(seq, results, times, skip_missing: bool) -> dict:
         "tip_p95_mm": report.tip_p95_mm,
         "tip_max_mm": report.tip_max_mm,
         "tip_frames": report.tip_frames,
+        "tip_along_mean_mm": report.tip_along_mean_mm,
+        "tip_lateral_rmse_mm": report.tip_lateral_rmse_mm,
         "status_counts": report.status_counts,
         "invisible_frames": report.invisible_frames,
         "invisible_tracked": report.invisible_tracked,
