@@ -497,3 +497,13 @@ def test_reference_library_decodes_our_messages():
         float(fpx.astype(np.float64).sum()), rel=1e-6
     )
     assert pt["point"] == ["a -1 -2 3"]
+
+
+def test_non_ascii_device_name_roundtrip_and_control_chars_refused():
+    got = roundtrip(StringMessage("Aiguille-µ", "x"))
+    assert got.device_name == "Aiguille-µ"
+    with pytest.raises(ValueError):
+        StringMessage("bad\nname", "x")
+    header = struct.pack(">H12s20sQQQ", 1, b"STRING", b"a\x01b", 0, 0, 0)
+    with pytest.raises(FramingError):
+        decode_header(header)

@@ -175,12 +175,12 @@ def decode_header(header_bytes) -> Header:
     ):
         raise FramingError(f"message type {type_raw!r} is not a NUL-padded ASCII name")
     name = name_raw.split(b"\0", 1)[0]
-    if not all(0x20 <= c < 0x7F for c in name):
-        raise FramingError(f"device name {name_raw!r} is not ASCII")
+    if any(c < 0x20 or c == 0x7F for c in name):
+        raise FramingError(f"device name {name_raw!r} contains control characters")
     return Header(
         version=version,
         type_name=type_name.decode("ascii"),
-        device_name=name.decode("ascii"),
+        device_name=name.decode("utf-8", errors="replace"),
         timestamp=unpack_timestamp(ts),
         body_size=body_size,
         crc=crc,
@@ -472,7 +472,7 @@ def encode_parts(message: Message, *, version: int = 1) -> tuple[bytes, list]:
     header = _HEADER.pack(
         version,
         type_name.encode("ascii"),
-        message.device_name.encode("ascii"),
+        message.device_name.encode("utf-8"),
         pack_timestamp(message.timestamp),
         size,
         crc,

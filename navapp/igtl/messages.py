@@ -5,7 +5,8 @@ happens in :mod:`navapp.igtl.codec`, once, so nothing above this package ever se
 a RAS coordinate.
 
 Common fields:
-    device_name: the OpenIGTLink device name (ASCII, at most 20 bytes).
+    device_name: the OpenIGTLink device name (at most 20 bytes as UTF-8, no control
+        characters; ASCII in practice).
     timestamp: seconds since the Unix epoch (float); 0.0 means "not set" (the wire
         carries 0).
     metadata: key/value strings; carried only by header version 2 messages (a
@@ -68,16 +69,13 @@ class StatusCode(IntEnum):
 def _check_device_name(name: str) -> str:
     if not isinstance(name, str):
         raise TypeError(f"device_name must be a str, got {type(name).__name__}")
-    try:
-        raw = name.encode("ascii")
-    except UnicodeEncodeError as exc:
-        raise ValueError(f"device name {name!r} is not ASCII") from exc
+    raw = name.encode("utf-8", errors="replace")
     if len(raw) > MAX_DEVICE_NAME_BYTES:
         raise ValueError(
             f"device name {name!r} is {len(raw)} bytes, OpenIGTLink allows {MAX_DEVICE_NAME_BYTES}"
         )
-    if b"\0" in raw:
-        raise ValueError(f"device name {name!r} contains a NUL byte")
+    if any(c < 0x20 or c == 0x7F for c in raw):
+        raise ValueError(f"device name {name!r} contains control characters")
     return name
 
 
