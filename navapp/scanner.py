@@ -347,14 +347,14 @@ class SimulatedScanner:
         self._last_report = clock()
         self._thread: threading.Thread | None = None
         self._running = False
+        self._server.add_listener(self._on_message)
 
     # ---------------------------------------------------------------- life
     def start(self) -> SimulatedScanner:
         if self._running:
             return self
+        self._server.start()  # raises OSError when the port is taken: nothing started
         self._running = True
-        self._server.add_listener(self._on_message)
-        self._server.start()
         self._thread = threading.Thread(target=self._run, name="simulated-scanner", daemon=True)
         self._thread.start()
         log.info(

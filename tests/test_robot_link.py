@@ -613,3 +613,14 @@ def test_answers_go_to_the_asking_client_and_motion_to_all(no_thread_leak):
         a.close()
         b.close()
         robot.stop()
+
+
+def test_port_taken_starts_nothing(no_thread_leak):
+    first = make_robot()
+    try:
+        second = VirtualRobot(port=first.port)
+        with pytest.raises(OSError):
+            second.start()
+        second.stop()  # harmless: nothing runs
+    finally:
+        first.stop()

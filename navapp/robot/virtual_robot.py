@@ -201,15 +201,15 @@ class VirtualRobot:
         self._motion_thread: threading.Thread | None = None
         self._running = False
         self._listeners: list[Callable[[RobotSnapshot], None]] = []
+        self._server.add_listener(self._on_message)
 
     # ---------------------------------------------------------------- life
     def start(self) -> VirtualRobot:
         """Start listening and serving. Returns self."""
         if self._running:
             return self
+        self._server.start()  # raises OSError when the port is taken: nothing started
         self._running = True
-        self._server.add_listener(self._on_message)
-        self._server.start()
         self._motion_thread = threading.Thread(
             target=self._motion_loop, name="virtual-robot-motion", daemon=True
         )
