@@ -624,3 +624,38 @@ def test_port_taken_starts_nothing(no_thread_leak):
         second.stop()  # harmless: nothing runs
     finally:
         first.stop()
+
+
+def test_motion_follows_the_speed_limits_on_an_injected_clock(no_thread_leak):
+    """With the robot's clock frozen and stepped by hand, positions are exact functions of time."""
+    now = [1000.0]
+    robot = VirtualRobot(clock=lambda: now[0]).start()  # default, realistic speeds
+    link = RobotLink("127.0.0.1", robot.port)
+    try:
+        assert link.connect(5)
+        drive_to(link, robot, W.TARGETING)
+        goal = JointState(16.0, -8.0, 10.0, -5.0, 40.0)
+        ok(link.send_target(reachable_target(robot, calibration(), goal)))
+        ok(link.move_to_target())
+        time.sleep(0.05)  # the motion thread ticks, but the robot's time stands still
+        assert robot.joints == JointState()
+        # 8 mm/s and 10 deg/s: the 16 mm base move is the slowest, so the move takes 2 s.
+        now[0] += 1.0
+        half = robot.joints
+        assert np.allclose(half.as_array(), [8.0, -4.0, 5.0, -2.5, 0.0], atol=1e-4)
+        assert half.depth_mm == 0.0  # MOVE_TO_TARGET aligns the guide; it does not insert
+        now[0] += 1.0
+        arrival = ok(link.wait_for_arrival(timeout=5.0))
+        assert arrival.code == Code.OK
+        assert np.allclose(robot.joints.as_array(), goal.with_depth(0.0).as_array(), atol=1e-4)
+        # Insertion at 5 mm/s: 40 mm in 8 s.
+        started = robot.insert_to_target()
+        assert started.started and started.duration_s == pytest.approx(8.0, abs=1e-4)
+        now[0] += 4.0
+        assert robot.needle().depth_mm == pytest.approx(20.0, abs=1e-4)
+        ok(link.emergency())
+        now[0] += 10.0
+        assert robot.needle().depth_mm == pytest.approx(20.0, abs=1e-4)  # halted
+    finally:
+        link.close()
+        robot.stop()
