@@ -5,7 +5,9 @@ Both directions on loopback:
   navapp IgtlServer, which must receive the images, matrices, strings and status
   codes those programs send (read from their sources and from what they print);
 - a navapp IgtlClient sends TRANSFORM, IMAGE, STRING and STATUS to the reference
-  ReceiveServer, and the test parses what it prints.
+  ReceiveServer (and a navapp IgtlServer to ReceiveClient), and the test parses
+  what it prints;
+- the reference TrackerServer and ImagerServer stream to a navapp IgtlClient.
 
 The examples are compiled once per test session into a temporary folder; the
 tests skip with the reason when g++ or the library is missing.
@@ -206,34 +208,32 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_navapp_client_to_reference_receive_server(no_thread_leak):
-    exe = build("Receiver/ReceiveServer.cxx")
-    port = free_port()
-    peer = Peer([str(exe), str(port)])
-    client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
-    lps = np.eye(4)
-    lps[:3, :3] = orthonormal_frame([0.0, 0.6, 0.8], hint=[1.0, 0.0, 0.0])
-    lps[:3, 3] = [11.5, -22.25, 33.0]
+LPS_POSE = np.eye(4)
+LPS_POSE[:3, :3] = orthonormal_frame([0.0, 0.6, 0.8], hint=[1.0, 0.0, 0.0])
+LPS_POSE[:3, 3] = [11.5, -22.25, 33.0]
+
+
+def messages_for_receiver() -> list:
     geometry = PlaneGeometry([5.0, 6.0, 7.0], [1, 0, 0], [0, 0, -1], (0.8, 0.6), 48, 64)
     pixels = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
-    try:
-        assert client.connect(TIMEOUT)
-        client.send(TransformMessage("TGT_000001", lps, timestamp=1700000000.25))
-        client.send(ImageMessage("IMAGE", pixels, geometry))
-        client.send(StringMessage("CMD_000001", "START_SEQUENCE"))
-        client.send(
-            StatusMessage("TARGET", StatusCode.CONFIG_ERROR, -5, "OUT_OF_REACH", "not reachable")
-        )
-        assert peer.wait_for_output(lambda lines: any("Status    :" in ln for ln in lines))
-        assert peer.wait_for_output(lambda lines: len(parse_printed_matrices(lines)) >= 1)
-    finally:
-        client.close()
-        peer.stop()
-    out = peer.output()
+    return [
+        TransformMessage("TGT_000001", LPS_POSE, timestamp=1700000000.25),
+        ImageMessage("IMAGE", pixels, geometry),
+        StringMessage("CMD_000001", "START_SEQUENCE"),
+        StatusMessage("TARGET", StatusCode.CONFIG_ERROR, -5, "OUT_OF_REACH", "not reachable"),
+    ]
+
+
+def receiver_done(lines: list[str]) -> bool:
+    return any("Status    :" in ln for ln in lines) and len(parse_printed_matrices(lines)) >= 1
+
+
+def check_receiver_output(out: list[str]) -> None:
+    """What Receiver/ReceiveServer.cxx and ReceiveClient.cxx print for messages_for_receiver()."""
     text = "\n".join(out)
     # TRANSFORM: printed as RAS, the matrix navapp holds in LPS.
     (printed,) = parse_printed_matrices(out)
-    np.testing.assert_allclose(printed, matrix_lps_to_ras(lps), atol=1e-5)
+    np.testing.assert_allclose(printed, matrix_lps_to_ras(LPS_POSE), atol=1e-5)
     assert "Time stamp: 1700000000.250000000" in text
     # IMAGE
     assert "Device Name           : IMAGE" in text
@@ -252,3 +252,71 @@ def test_navapp_client_to_reference_receive_server(no_thread_leak):
     assert " SubCode   : -5" in text
     assert " Error Name: OUT_OF_REACH" in text
     assert " Status    : not reachable" in text
+
+
+def test_navapp_client_to_reference_receive_server(no_thread_leak):
+    exe = build("Receiver/ReceiveServer.cxx")
+    port = free_port()
+    peer = Peer([str(exe), str(port)])
+    client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
+    try:
+        assert client.connect(TIMEOUT)
+        for message in messages_for_receiver():
+            client.send(message)
+        assert peer.wait_for_output(receiver_done)
+    finally:
+        client.close()
+        peer.stop()
+    check_receiver_output(peer.output())
+
+
+def test_navapp_server_to_reference_receive_client(server):
+    exe = build("Receiver/ReceiveClient.cxx")
+    peer = Peer([str(exe), "127.0.0.1", str(server.port)])
+    try:
+        deadline = time.monotonic() + TIMEOUT
+        while not server.clients and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for message in messages_for_receiver():
+            assert server.send(message) == 1
+        assert peer.wait_for_output(receiver_done)
+    finally:
+        peer.stop()
+    check_receiver_output(peer.output())
+
+
+# --------------------------------------------- reference servers -> navapp
+def test_reference_tracker_server_to_navapp_client(no_thread_leak):
+    exe = build("Tracker/TrackerServer.cxx")
+    port = free_port()
+    peer = Peer([str(exe), str(port), "100"])
+    client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
+    try:
+        assert client.connect(TIMEOUT)
+        received = [client.wait_for("Tracker", TIMEOUT) for _ in range(5)]
+        assert peer.wait_for_output(lambda lines: len(parse_printed_matrices(lines)) >= 5)
+    finally:
+        client.close()
+        peer.stop()
+    printed = parse_printed_matrices(peer.output())[:5]
+    for msg, ras in zip(received, printed, strict=True):
+        np.testing.assert_allclose(matrix_lps_to_ras(msg.matrix_lps), ras, atol=1e-4)
+
+
+def test_reference_imager_server_to_navapp_client(no_thread_leak):
+    exe = build("Imager/ImagerServer.cxx")
+    port = free_port()
+    peer = Peer([str(exe), str(port), "100", str(image_dir())])
+    client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
+    try:
+        assert client.connect(TIMEOUT)
+        images = [client.wait_for("ImagerClient", TIMEOUT) for _ in range(5)]
+    finally:
+        client.close()
+        peer.stop()
+    raws = [
+        np.fromfile(image_dir() / f"igtlTestImage{k}.raw", dtype=np.uint8).reshape(256, 256)
+        for k in range(1, 6)
+    ]
+    for i, m in enumerate(images):
+        np.testing.assert_array_equal(m.pixels, raws[i % 5])
