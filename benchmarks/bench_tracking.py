@@ -119,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="5 frames per sequence (smoke test)")
     ap.add_argument("--frames", type=int, default=None, help="frames per sequence (220)")
+    ap.add_argument("--seed", type=int, default=0, help="simulation seed of every sequence (0)")
     ap.add_argument("--circle-every", type=int, default=10, help="skimage circle peer stride")
     ap.add_argument("--only", nargs="*", default=None, help="sequence names to run")
     ap.add_argument("--out", default=str(HERE / "results" / "tracking.json"))
@@ -143,13 +144,14 @@ def main(argv: list[str] | None = None) -> int:
             "load_average_at_start": list(os.getloadavg()),
         },
         "frames_per_sequence": frames_n,
+        "seed": args.seed,
         "sequences": {},
     }
     with tempfile.TemporaryDirectory(prefix="navapp-bench-") as tmp:
         for name, cfg in SEQUENCES:
             if args.only and name not in args.only:
                 continue
-            cfg = replace(cfg, frames=frames_n)
+            cfg = replace(cfg, frames=frames_n, seed=args.seed)
             folder = simulate_sequence(cfg).write(Path(tmp) / name.replace(" ", "_"))
             seq = TrackingSequence.open(folder)
             frames = list(seq.frames())
@@ -208,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
 
     out["machine"]["load_average_at_end"] = list(os.getloadavg())
     print(
-        f"\nTracking, {frames_n} frames per sequence, 576x584 at 0.352 mm, one core "
+        f"\nTracking, {frames_n} frames per sequence (seed {args.seed}), 576x584 at 0.352 mm, "
+        "one core "
         f"({out['machine']['processor']}, {os.cpu_count()} CPUs, load average "
         f"{out['machine']['load_average_at_start'][0]:.1f} at start and "
         f"{out['machine']['load_average_at_end'][0]:.1f} at end, Python "

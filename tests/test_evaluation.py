@@ -205,3 +205,14 @@ def test_plots_are_written_as_pngs(straight, curved, tmp_path):
         assert names == expected
         for p in written:
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def test_overlays_show_prediction_detection_and_estimate(curved, tmp_path):
+    from navapp.tracking.evaluation import write_overlays
+
+    sim, seq = curved
+    results = _results_from_truth(sim, seq, 0.2, model_delta=(3.0, 3.0, 5.0))
+    written = write_overlays(seq, results, tmp_path)
+    assert [p.name for p in written] == ["overlay_0003.png", "overlay_0008.png"]
+    for p in written:
+        assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 20000

@@ -179,5 +179,7 @@ def run_evaluate(args) -> int:
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=2) + "\n")
     if args.plots:
         written = evaluation.write_plots(report, args.plots)
+        if not args.results:
+            written += evaluation.write_overlays(seq, results, args.plots)
         print(f"wrote {len(written)} figures to {args.plots}", file=sys.stdout)
     return 0

@@ -47,6 +47,7 @@ __all__ = [
     "model_error",
     "run_tracker",
     "true_models",
+    "write_overlays",
     "write_plots",
 ]
 
@@ -596,4 +597,92 @@ def write_plots(report: EvaluationReport, folder: str | Path) -> list[Path]:
     ax.set_ylim(bottom=0)
     fig.tight_layout()
     save(fig, "time_vs_depth.png")
+    return written
+
+
+def _model_curve(model: NeedleModel, start: np.ndarray, end: np.ndarray, n: int = 200):
+    """(n, 2) pixel points of ``model`` between the points nearest ``start`` and ``end``."""
+    if model.kind == "line":
+        rho, theta = model.params
+        t = math.radians(theta)
+        normal = np.array([math.cos(t), math.sin(t)])
+        u = np.array([-normal[1], normal[0]])
+        foot = rho * normal
+        s0, s1 = float((start - foot) @ u), float((end - foot) @ u)
+        s = np.linspace(s0, s1, n)
+        return foot + s[:, None] * u
+    a, b, r = model.params
+    c = np.array([a, b])
+    p0, p1 = start - c, end - c
+    f0 = math.atan2(p0[1], p0[0])
+    f1 = f0 + float(np.angle(np.exp(1j * (math.atan2(p1[1], p1[0]) - f0))))
+    f = np.linspace(f0, f1, n)
+    return np.column_stack([a + r * np.cos(f), b + r * np.sin(f)])
+
+
+def write_overlays(
+    sequence: TrackingSequence,
+    results: Sequence[TrackResult],
+    folder: str | Path,
+    instances: Sequence[int] | None = None,
+) -> list[Path]:
+    """Thesis Figure 3.8/3.14-style pictures: a frame with the filter's prediction (green),
+    the detection (blue), the corrected estimate (red) and the true tip (white cross).
+
+    ``instances`` defaults to a frame a third of the way in and the last visible frame.
+    Frames without a model are skipped.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if sequence.truth is None:
+        raise InputError(f"{sequence.folder}: no truth.json")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    by_instance = {r.instance: r for r in results if isinstance(r, TrackResult)}
+    truth = sequence.truth.by_instance()
+    if instances is None:
+        visible = [i for i in sequence.instances if i in truth and truth[i].visible]
+        instances = sorted({visible[len(visible) // 3], visible[-1]}) if visible else []
+    files = dict(sequence.frame_files)
+    written = []
+    from navapp.sequence import read_dicom_frame
+
+    for inst in instances:
+        r = by_instance.get(inst)
+        if r is None or inst not in files or inst not in truth:
+            continue
+        frame = read_dicom_frame(files[inst])
+        g = frame.geometry
+        entry = g.patient_to_pixel(sequence.kinematics.entry_point)[0][0]
+        tip = g.patient_to_pixel(truth[inst].tip)[0][0]
+        end = entry + 1.08 * (tip - entry)
+        fig = Figure(figsize=(7, 7))
+        ax = fig.add_subplot()
+        lo, hi = np.percentile(frame.pixels, (0.5, 99.5))
+        ax.imshow(frame.pixels, cmap="gray", vmin=lo, vmax=hi, interpolation="nearest")
+        for model, colour, label in (
+            (r.prediction, "lime", "prediction (prior)"),
+            (r.detection, "deepskyblue", "detection"),
+            (r.model, "red", "filter estimate"),
+        ):
+            if model is not None:
+                pts = _model_curve(model, entry, end)
+                ax.plot(pts[:, 0], pts[:, 1], "-", color=colour, lw=1.0, label=label)
+        ax.plot(*tip, "x", color="white", ms=9, mew=1.5, label="true tip")
+        if r.tip_pixel is not None:
+            ax.plot(
+                *r.tip_pixel, "+", color="red", ms=11, mew=1.5, label=f"reported tip ({r.status})"
+            )
+        margin = 40
+        xs = [entry[0], tip[0]]
+        ys = [entry[1], tip[1]]
+        ax.set_xlim(max(min(xs) - margin, -0.5), min(max(xs) + margin, g.columns - 0.5))
+        ax.set_ylim(min(max(ys) + margin, g.rows - 0.5), max(min(ys) - margin, -0.5))
+        ax.set_title(f"frame {inst}: depth {r.insertion_depth_mm:.1f} mm")
+        ax.legend(loc="lower left", fontsize=8, framealpha=0.7)
+        fig.tight_layout()
+        path = folder / f"overlay_{inst:04d}.png"
+        FigureCanvasAgg(fig).print_png(str(path))
+        written.append(path)
     return written
