@@ -264,7 +264,6 @@ def test_invisible_frames_have_no_needle_and_are_marked_in_truth():
             assert frame.pixels[r, c] == pytest.approx(clean.frames[inst - 1].pixels[r, c], abs=1)
 
 
-@pytest.mark.slow
 def test_realistic_preset_turns_everything_on_and_writes_a_valid_sequence(tmp_path):
     cfg = SimulationConfig.realistic(frames=30, curved=True)
     assert cfg.artifact and cfg.gaps and cfg.twelve_bit and cfg.kinematic_errors
