@@ -74,6 +74,8 @@ def test_simulate_refuses_to_overwrite_a_sequence(thesis_seq, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("navapp: error:") and "already holds a sequence" in err
     assert "\n" not in err
+    assert main(["simulate", str(thesis_seq.parent / "zero"), "--frames", "0"]) == 2
+    assert "frames must be at least 1" in capsys.readouterr().err
 
 
 def test_evaluate_with_results_reports_plots_and_json(thesis_seq, tmp_path, capsys):
