@@ -62,6 +62,7 @@ __all__ = [
     "plane_matrix_from_wire",
     "plane_transform_for_wire",
     "reslice",
+    "rician",
 ]
 
 log = logging.getLogger(__name__)
@@ -196,6 +197,13 @@ def reslice(volume: Volume, plane: PlaneGeometry, outside: float = 0.0) -> np.nd
     return np.where(inside, out, np.float32(outside)).astype(np.float32, copy=False)
 
 
+def rician(pixels: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Magnitude of the image plus complex Gaussian noise (sigma per channel): Rician noise."""
+    re = pixels + rng.normal(0.0, sigma, pixels.shape)
+    im = rng.normal(0.0, sigma, pixels.shape)
+    return np.hypot(re, im).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class NeedleSegment:
     """A straight needle from ``base_lps`` (where it leaves the guide) to ``tip_lps``, mm."""
@@ -295,6 +303,10 @@ class SimulatedScanner:
         streaming: start streaming at once (default: wait for START_SEQUENCE).
         plane_interval_s: the minimum time between two applied plane changes.
         clock: monotonic seconds.
+        device_name: IMAGE device name of the frames.
+        noise_sigma: volume mode: Rician noise (sigma of each Gaussian channel, in image
+            units) added to every resliced frame, as magnitude MR images have; 0 = none.
+        seed: seed of the noise.
     """
 
     def __init__(
@@ -314,6 +326,8 @@ class SimulatedScanner:
         plane_interval_s: float = PLANE_INTERVAL_S,
         clock: Callable[[], float] = time.monotonic,
         device_name: str = IMAGE_DEVICE,
+        noise_sigma: float = 0.0,
+        seed: int = 0,
     ) -> None:
         if (sequence is None) == (volume is None):
             raise ValueError("give exactly one of sequence or volume")
@@ -335,6 +349,10 @@ class SimulatedScanner:
         self._loop = loop
         self._clock = clock
         self._device = device_name
+        if not noise_sigma >= 0:
+            raise ValueError(f"noise sigma must be >= 0, got {noise_sigma}")
+        self._noise_sigma = float(noise_sigma)
+        self._rng = np.random.default_rng(seed)
         self._server = IgtlServer(host=host, port=port, stale_after_s=None, name="scanner")
         self._lock = threading.Condition()
         self._streaming = bool(streaming)
@@ -507,6 +525,8 @@ class SimulatedScanner:
                 if not isinstance(needle, NeedleSegment):
                     needle = NeedleSegment.from_needle_state(needle)
                 pixels = paint_needle(pixels, plane, needle)
+        if self._noise_sigma > 0:
+            pixels = rician(pixels, self._noise_sigma, self._rng)
         instance = next(self._instance) if advance else 0
         return Frame(pixels, plane, instance, t, "simulated scanner")
 

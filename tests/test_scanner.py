@@ -321,3 +321,18 @@ def test_constructor_validation():
         SimulatedScanner(volume=vol, sequence=[])
     with pytest.raises(ValueError):
         SimulatedScanner(volume=vol, rate_hz=0)
+
+
+def test_rician_noise_option():
+    vol, _, _ = linear_volume()
+    plane = oblique_plane(vol.center_lps)
+    clean = SimulatedScanner(volume=vol, initial_plane=plane)
+    noisy = SimulatedScanner(volume=vol, initial_plane=plane, noise_sigma=20.0, seed=3)
+    a, b = clean.frame_now().pixels, noisy.frame_now().pixels
+    diff = b - a
+    assert 10.0 < float(np.std(diff)) < 30.0  # about sigma on a bright image
+    assert abs(float(np.mean(diff))) < 5.0
+    again = SimulatedScanner(volume=vol, initial_plane=plane, noise_sigma=20.0, seed=3)
+    assert np.array_equal(again.frame_now().pixels, b)  # seeded
+    with pytest.raises(ValueError):
+        SimulatedScanner(volume=vol, noise_sigma=-1.0)

@@ -90,6 +90,13 @@ def register(subparsers) -> None:
         help="resliced frame size (256 256)",
     )
     s.add_argument("--spacing", type=float, default=1.0, metavar="MM", help="pixel spacing (1.0)")
+    s.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="volume mode: Rician noise sigma added to each frame (0: none)",
+    )
     s.add_argument("--no-loop", action="store_true", help="play a sequence once, then stop")
     s.add_argument("--start", action="store_true", help="stream at once, without START_SEQUENCE")
     s.set_defaults(func=run_sim_scanner)
@@ -218,6 +225,8 @@ def run_sim_scanner(args, stop: threading.Event | None = None) -> int:
         raise InputError(f"--rate {args.rate}: must be positive")
     if min(args.size) <= 0 or not args.spacing > 0:
         raise InputError("--size and --spacing must be positive")
+    if not args.noise >= 0:
+        raise InputError(f"--noise {args.noise}: must be >= 0")
     robot_link = None
     needle_source = None
     if args.robot:
@@ -258,6 +267,7 @@ def run_sim_scanner(args, stop: threading.Event | None = None) -> int:
             image_size=tuple(args.size),
             pixel_spacing=(args.spacing, args.spacing),
             streaming=args.start,
+            noise_sigma=args.noise,
         )
     _start(scanner.start, args.host, port, "sim-scanner")
     try:
