@@ -11,7 +11,9 @@
    (a scanner is another machine); navapp is also measured with both ends in one
    process. pyigtl keeps only the newest message per device, so it is reported with
    how many frames arrived at all.
-3. CRC-64 speed of navapp's numpy implementation (MB/s) on a frame-sized body.
+3. CPU used by an idle server after its client disconnected (pyigtl's spins).
+4. CRC-64 speed of navapp's numpy implementation (MB/s) on a frame-sized body,
+   beside crcmod's C extension (what pyigtl uses).
 
 Usage: ``python benchmarks/bench_igtl.py [--quick]``; prints a markdown table and
 writes ``benchmarks/results/igtl.json``.
@@ -278,6 +280,37 @@ def image_throughput_same_process(frames: int) -> dict:
     return {"frames_sent": frames, "frames_received": got, "seconds": dt, "fps": (got - 1) / dt}
 
 
+def idle_cpu_after_disconnect(kind: str, seconds: float) -> float:
+    """Process CPU seconds per second while a server sits idle after its client left."""
+    if kind == "navapp":
+        server = IgtlServer(port=0, stale_after_s=None).start()
+        client = IgtlClient(port=server.port, stale_after_s=None, reconnect=False)
+        assert client.connect(5.0)
+        client.send(StringMessage("HELLO", "x"))
+        assert server.wait_for("HELLO", 5.0) is not None
+        client.close()
+    else:
+        import pyigtl
+
+        port = free_port()
+        server = pyigtl.OpenIGTLinkServer(port=port, local_server=True)
+        client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
+        deadline = time.monotonic() + 5.0
+        while not client.is_connected() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        client.send_message(pyigtl.StringMessage("x", device_name="HELLO"), wait=True)
+        server.wait_for_message("HELLO", timeout=5.0)
+        client.stop()
+        if client.socket is not None:
+            client.socket.close()
+    time.sleep(0.3)
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    time.sleep(seconds)
+    load = (time.process_time() - cpu0) / (time.perf_counter() - t0)
+    server.stop()
+    return load
+
+
 def crcmod_speed(repeats: int) -> dict | None:
     """The same CRC with crcmod's C extension (what pyigtl uses), for scale."""
     try:
@@ -294,6 +327,12 @@ def crcmod_speed(repeats: int) -> dict | None:
         times.append(time.perf_counter() - t0)
     med = statistics.median(times)
     return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
+
+
+def capacity(trial: dict) -> float:
+    """Frame rate the slower side could sustain with a core of its own (CPU-bound)."""
+    worst = max(trial["sender_cpu_ms_per_frame"], trial["receiver_cpu_ms_per_frame"])
+    return 1000.0 / worst if worst > 0 else float("inf")
 
 
 def median_trial(trials: list[dict]) -> dict:
@@ -358,6 +397,10 @@ def main(argv: list[str]) -> int:
     }
     results["image_same_process"] = {"navapp": median_trial(trials["same"])}
     results["image_trials"] = trials
+    results["idle_cpu_after_disconnect"] = {
+        "navapp": idle_cpu_after_disconnect("navapp", 1.0),
+        "pyigtl": idle_cpu_after_disconnect("pyigtl", 1.0),
+    }
     results["crc64"] = crc_speed(20 if args.quick else 50)
     results["crc64_crcmod_c_extension"] = crcmod_speed(20 if args.quick else 50)
     results["machine"]["load_average_at_end"] = os.getloadavg()
@@ -371,6 +414,7 @@ def main(argv: list[str]) -> int:
         "fps_navapp_over_pyigtl": fps_ratio,
     }
 
+    idle = results["idle_cpu_after_disconnect"]
     cm = results["crc64_crcmod_c_extension"]
     crcm = f"{cm['median_ms']:.2f} ms, {cm['mb_per_s']:.0f} MB/s" if cm else "-"
     lines = [
@@ -388,8 +432,12 @@ def main(argv: list[str]) -> int:
         f"{ic['navapp']['receiver_cpu_ms_per_frame']:.1f} (CRC checked) | "
         f"{ic['pyigtl']['sender_cpu_ms_per_frame']:.1f} / "
         f"{ic['pyigtl']['receiver_cpu_ms_per_frame']:.1f} (no CRC check) | - | - |",
+        f"| frames/s one core per side could carry (1000 / max CPU ms per frame) | "
+        f"{capacity(ic['navapp']):.0f} | {capacity(ic['pyigtl']):.0f} | - | >= 200 |",
         f"| 576x584 uint16 frames/s, both ends in one process | {same['fps']:.0f} "
         f"({same['frames_received']}/{same['frames_sent']}) | - | - | - |",
+        f"| CPU of an idle server after its client left | "
+        f"{100 * idle['navapp']:.0f} % of a core | {100 * idle['pyigtl']:.0f} % of a core | - | 0 |",
         f"| CRC-64 of one frame (672,768 bytes) | {results['crc64']['median_ms']:.2f} ms, "
         f"{results['crc64']['mb_per_s']:.0f} MB/s (numpy) | {crcm} (crcmod C extension) | - | - |",
     ]
