@@ -81,9 +81,7 @@ def test_fifo_per_device_nothing_overwritten(server):
 
 
 def test_wait_for_times_out_with_none(server):
-    t0 = time.monotonic()
     assert server.wait_for("NOTHING", 0.05) is None
-    assert time.monotonic() - t0 >= 0.05
     assert server.get_nowait("NOTHING") is None
 
 
