@@ -1,10 +1,16 @@
-"""The virtual robot against a navigation client built on the OpenIGTLink reference library.
+"""The BRP link against programs built on the OpenIGTLink reference library, both ways.
 
-A small C++ program (source below, compiled into a temporary folder with g++ against
-``libopenigtlink-dev``) plays the navigation side of the BRP protocol from a script:
-it sends STRING and TRANSFORM messages packed by the reference library, and prints
-every answer it receives after checking its CRC with the reference unpacker. The
-test checks the answers' order, codes, error names and matrices (RAS on the wire).
+Two small C++ programs (sources below, compiled into a temporary folder with g++
+against ``libopenigtlink-dev``):
+
+- ``brp_navigation`` plays the navigation side from a script against the
+  :class:`VirtualRobot`: it sends STRING and TRANSFORM messages packed by the reference
+  library and prints every answer after checking its CRC with the reference
+  unpacker; the test checks the answers' order, codes, error names and RAS matrices.
+- ``brp_robot`` is a minimal robot (it accepts everything) answering as the protocol
+  promises; :class:`RobotLink` drives it and must read its reference-packed answers
+  (outcomes, REACHABLE_TARGET and CURRENT_POSITION converted from RAS).
+
 Skipped, with the reason, when g++ or the library is missing.
 """
 
@@ -19,9 +25,134 @@ import pytest
 
 from navapp.geometry import make_rigid, matrix_lps_to_ras, orthonormal_frame
 from navapp.robot.kinematics import JointState
+from navapp.robot.link import RobotLink
+from navapp.robot.protocol import Code, Workphase
 from navapp.robot.virtual_robot import VirtualRobot
 
 pytestmark = pytest.mark.interop
+
+ROBOT_SOURCE = r"""
+// A minimal BRP robot written against the OpenIGTLink reference library: it accepts one
+// navigation client and answers every request the way the protocol promises (it accepts
+// everything; no state machine). Prints "GOT <type> <device> ..." for each request.
+// Usage: brp_robot PORT
+#include <cstdlib>
+#include <cstring>
+#include <iostream>
+#include <string>
+
+#include "igtlMessageHeader.h"
+#include "igtlServerSocket.h"
+#include "igtlStatusMessage.h"
+#include "igtlStringMessage.h"
+#include "igtlTransformMessage.h"
+
+static void SendString(igtl::Socket* s, const std::string& name, const std::string& text) {
+  igtl::StringMessage::Pointer m = igtl::StringMessage::New();
+  m->SetDeviceName(name.c_str());
+  m->SetString(text.c_str());
+  m->Pack();
+  s->Send(m->GetPackPointer(), m->GetPackSize());
+}
+
+static void SendStatus(igtl::Socket* s, const std::string& name, int code, const std::string& error) {
+  igtl::StatusMessage::Pointer m = igtl::StatusMessage::New();
+  m->SetDeviceName(name.c_str());
+  m->SetCode(code);
+  m->SetSubCode(0);
+  m->SetErrorName(error.c_str());
+  m->SetStatusString("");
+  m->Pack();
+  s->Send(m->GetPackPointer(), m->GetPackSize());
+}
+
+static void SendTransform(igtl::Socket* s, const std::string& name, igtl::Matrix4x4& mat) {
+  igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
+  m->SetDeviceName(name.c_str());
+  m->SetMatrix(mat);
+  m->Pack();
+  s->Send(m->GetPackPointer(), m->GetPackSize());
+}
+
+int main(int argc, char* argv[]) {
+  if (argc != 2) {
+    std::cerr << "usage: brp_robot PORT" << std::endl;
+    return 2;
+  }
+  igtl::ServerSocket::Pointer server = igtl::ServerSocket::New();
+  if (server->CreateServer(atoi(argv[1])) < 0) {
+    std::cerr << "cannot listen" << std::endl;
+    return 1;
+  }
+  std::cout << "LISTENING" << std::endl;
+  igtl::Socket::Pointer s;
+  while (!s) s = server->WaitForConnection(1000);
+  std::cout << "CONNECTED" << std::endl;
+  // The tip pose this robot always reports (RAS): a rotation about z and a translation.
+  igtl::Matrix4x4 tip;
+  igtl::IdentityMatrix(tip);
+  tip[0][0] = 0; tip[0][1] = -1; tip[1][0] = 1; tip[1][1] = 0;
+  tip[0][3] = 11; tip[1][3] = -22; tip[2][3] = 33;
+  while (true) {
+    igtl::MessageHeader::Pointer h = igtl::MessageHeader::New();
+    h->InitPack();
+    int r = s->Receive(h->GetPackPointer(), h->GetPackSize());
+    if (r != h->GetPackSize()) break;
+    h->Unpack();
+    std::string type = h->GetDeviceType();
+    std::string name = h->GetDeviceName();
+    if (type == "STRING") {
+      igtl::StringMessage::Pointer m = igtl::StringMessage::New();
+      m->SetMessageHeader(h);
+      m->AllocatePack();
+      s->Receive(m->GetPackBodyPointer(), m->GetPackBodySize());
+      if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) { std::cout << "CRCFAIL" << std::endl; continue; }
+      std::string text = m->GetString();
+      std::cout << "GOT STRING " << name << " " << text << std::endl;
+      if (name.compare(0, 4, "CMD_") == 0) {
+        std::string id = name.substr(4);
+        SendString(s, "ACK_" + id, text);
+        SendStatus(s, "CURRENT_STATUS", 1, text);
+        SendStatus(s, text, 1, "");
+      } else if (name == "CURRENT_POSITION") {
+        SendTransform(s, "CURRENT_POSITION", tip);
+        SendString(s, "IS_IN_TARGETING_POS", "1");
+        SendString(s, "HAS_REACHED_TARGET", "0");
+      } else {
+        SendStatus(s, "ACK_" + name, 0, "");
+      }
+    } else if (type == "TRANSFORM") {
+      igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
+      m->SetMessageHeader(h);
+      m->AllocatePack();
+      s->Receive(m->GetPackBodyPointer(), m->GetPackBodySize());
+      if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) { std::cout << "CRCFAIL" << std::endl; continue; }
+      igtl::Matrix4x4 mat;
+      m->GetMatrix(mat);
+      std::cout << "GOT TRANSFORM " << name;
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 4; ++j) std::cout << " " << mat[i][j];
+      std::cout << std::endl;
+      std::string prefix = name.substr(0, name.find('_') + 1);
+      std::string id = name.substr(prefix.size());
+      if (prefix == "CLB_") {
+        SendTransform(s, "ACK_" + id, mat);
+        SendStatus(s, "CALIBRATION", 1, "");
+      } else if (prefix == "TGT_") {
+        SendTransform(s, "ACK_" + id, mat);
+        SendStatus(s, "TARGET", 1, "");
+        SendTransform(s, "REACHABLE_TARGET", mat);
+      } else if (prefix == "NPOS_") {
+        SendStatus(s, "ACK_" + id, 1, "REACHABLE");
+      }
+    } else {
+      s->Skip(h->GetBodySizeToRead(), 0);
+    }
+  }
+  s->CloseSocket();
+  return 0;
+}
+"""
 
 CLIENT_SOURCE = r"""
 // A scripted BRP navigation client written against the OpenIGTLink reference library.
@@ -158,26 +289,39 @@ int main(int argc, char* argv[]) {
 """
 
 
-@pytest.fixture(scope="module")
-def brp_client(tmp_path_factory) -> Path:
+def _compile(folder: Path, name: str, source: str) -> Path:
     gxx = shutil.which("g++")
     if gxx is None:
         pytest.skip("g++ is not installed")
     if not Path("/usr/include/openigtlink/igtlStringMessage.h").exists():
         pytest.skip("libopenigtlink-dev is not installed")
-    folder = tmp_path_factory.mktemp("brp_cpp")
-    (folder / "brp_navigation.cxx").write_text(CLIENT_SOURCE)
-    exe = folder / "brp_navigation"
+    (folder / f"{name}.cxx").write_text(source)
+    exe = folder / name
     build = subprocess.run(
-        [gxx, "-I/usr/include/openigtlink", "brp_navigation.cxx", "-o", str(exe), "-lOpenIGTLink"],
+        [gxx, "-I/usr/include/openigtlink", f"{name}.cxx", "-o", str(exe), "-lOpenIGTLink"],
         cwd=folder,
         capture_output=True,
         text=True,
         timeout=120,
     )
     if build.returncode != 0:
-        pytest.skip(f"cannot build the reference client: {build.stderr[-400:]}")
+        pytest.skip(f"cannot build {name}: {build.stderr[-400:]}")
     return exe
+
+
+@pytest.fixture(scope="module")
+def cpp_folder(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("brp_cpp")
+
+
+@pytest.fixture(scope="module")
+def brp_client(cpp_folder) -> Path:
+    return _compile(cpp_folder, "brp_navigation", CLIENT_SOURCE)
+
+
+@pytest.fixture(scope="module")
+def brp_robot(cpp_folder) -> Path:
+    return _compile(cpp_folder, "brp_robot", ROBOT_SOURCE)
 
 
 def _wire(matrix_ras: np.ndarray) -> str:
@@ -281,3 +425,55 @@ def test_reference_navigation_client_drives_the_virtual_robot(brp_client, no_thr
         assert robot.joints == JointState()  # nothing in that script moves the robot
     finally:
         robot.stop()
+
+
+def test_robot_link_drives_a_reference_library_robot(brp_robot, no_thread_leak):
+    import socket
+    import threading
+    import time
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = subprocess.Popen([str(brp_robot), str(port)], stdout=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    link = RobotLink("127.0.0.1", port, timeout_s=3.0)
+    try:
+        deadline = time.monotonic() + 10
+        while not link.connect(0.5) and time.monotonic() < deadline:
+            pass
+        assert link.is_connected
+        out = link.start_up()
+        assert out.accepted and out.phase is Workphase.START_UP
+        assert out.waited_for == ("ACK_" + out.query_id, "CURRENT_STATUS", "START_UP")
+        assert link.calibration().accepted
+        clb = make_rigid(orthonormal_frame([0.0, 0.3, 1.0]), [5.0, -6.0, 7.0])
+        assert link.send_calibration(clb).accepted
+        target = make_rigid(orthonormal_frame([0.2, -0.1, 1.0]), [10.0, 20.0, 30.0])
+        out = link.send_target(target)
+        assert out.accepted and out.code == Code.OK
+        assert np.allclose(out.pose_lps, target, atol=1e-5)  # LPS -> RAS -> LPS
+        out = link.poll_position()
+        assert out.accepted
+        tip_ras = np.array([[0, -1, 0, 11], [1, 0, 0, -22], [0, 0, 1, 33], [0, 0, 0, 1.0]])
+        assert np.allclose(link.position.pose_lps, matrix_lps_to_ras(tip_ras), atol=1e-6)
+        time.sleep(0.05)
+        assert link.position.in_targeting_position is True
+        assert link.position.reached_target is False
+        assert link.send_needle_pose(target).accepted
+        assert link.stop().accepted
+    finally:
+        link.close()
+        proc.wait(timeout=10)
+        reader.join(5)
+    got = [x.split()[:3] for x in lines if x.startswith("GOT")]
+    kinds = [g[2].split("_")[0] for g in got]
+    assert kinds == ["CMD", "CMD", "CLB", "TGT", "CURRENT", "NPOS", "CMD"]
+    texts = [x.split()[3] for x in lines if x.startswith("GOT STRING CMD_")]
+    assert texts == ["START_UP", "CALIBRATION", "STOP"]
+    # The calibration arrived in RAS on the wire.
+    clb_line = next(x for x in lines if x.startswith("GOT TRANSFORM CLB_"))
+    wire = np.array([float(v) for v in clb_line.split()[3:]]).reshape(3, 4)
+    assert np.allclose(wire, matrix_lps_to_ras(clb)[:3], atol=1e-5)
