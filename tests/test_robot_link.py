@@ -659,3 +659,23 @@ def test_motion_follows_the_speed_limits_on_an_injected_clock(no_thread_leak):
     finally:
         link.close()
         robot.stop()
+
+
+def test_phase_is_forgotten_when_the_link_drops(no_thread_leak):
+    robot = make_robot()
+    link = RobotLink("127.0.0.1", robot.port)
+    phases = []
+    link.add_phase_listener(phases.append)
+    try:
+        assert link.connect(5)
+        ok(link.start_up())
+        assert link.phase is W.START_UP
+        robot.stop()
+        deadline = time.monotonic() + 5
+        while link.phase is not W.UNDEFINED and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert link.phase is W.UNDEFINED
+        assert phases[:2] == [W.START_UP, W.UNDEFINED]
+    finally:
+        link.close()
+        robot.stop()

@@ -229,6 +229,7 @@ class RobotLink:
         self._poll_stop = threading.Event()
         self._emergencies_in_flight = 0
         self._remove_listener = self._client.add_listener(self._on_message)
+        self._client.add_state_listener(self._on_link_state)
         self.last_poll: CommandOutcome | None = None
 
     # ----------------------------------------------------------------- life
@@ -265,7 +266,8 @@ class RobotLink:
 
     @property
     def phase(self) -> Workphase:
-        """The robot's phase as last reported (UNDEFINED before the first answer)."""
+        """The robot's phase as last reported (UNDEFINED before the first answer and
+        whenever the link is down)."""
         return self._phase
 
     @property
@@ -821,6 +823,11 @@ class RobotLink:
                 self._set_phase_from(name)
             if name == Workphase.MOVE_TO_TARGET.value and message.ok:
                 self._log("received", "MOVE_TO_TARGET: arrived", int(message.code))
+
+    def _on_link_state(self, state: LinkState) -> None:
+        # A robot we are not connected to is in no phase we know of.
+        if state is LinkState.DISCONNECTED:
+            self._set_phase(Workphase.UNDEFINED)
 
     def _update_position(self, pose: np.ndarray) -> None:
         with self._state_lock:
