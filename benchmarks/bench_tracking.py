@@ -81,17 +81,26 @@ class NavappTracker:
         return self._tracker.step(frame)
 
 
-def run_tracker(tracker, frames, every: int = 1):
-    """Step ``tracker`` over ``frames[::every]``; results and wall-clock ms per frame."""
-    results, times = [], []
-    for frame in frames[::every]:
-        t0 = time.perf_counter()
-        results.append(tracker.step(frame))
-        times.append((time.perf_counter() - t0) * 1e3)
-    return results, times
+def run_interleaved(trackers, frames):
+    """Step every ``(tracker, every)`` over ``frames[::every]``, frame by frame in turn.
+
+    Interleaving makes a load change on the shared machine hit every tracker alike.
+    Returns per tracker: results, wall-clock ms and process CPU ms per frame.
+    """
+    out = [([], [], []) for _ in trackers]
+    for i, frame in enumerate(frames):
+        for (tracker, every), (results, wall, cpu) in zip(trackers, out, strict=True):
+            if i % every:
+                continue
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            results.append(tracker.step(frame))
+            wall.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.process_time() - c0) * 1e3)
+    return out
 
 
-def score(seq, results, times, skip_missing: bool) -> dict:
+def score(seq, results, times, cpu_times, skip_missing: bool) -> dict:
     report = evaluate(seq, results, skip_missing=skip_missing)
     return {
         "frames": len(results),
@@ -107,6 +116,7 @@ def score(seq, results, times, skip_missing: bool) -> dict:
         "visible_lost": report.visible_lost,
         "median_ms": float(np.median(times)) if times else None,
         "p95_ms": float(np.percentile(times, 95)) if times else None,
+        "median_cpu_ms": float(np.median(cpu_times)) if cpu_times else None,
         "parameters": [p.to_dict() for p in report.parameters],
     }
 
@@ -161,14 +171,14 @@ def main(argv: list[str] | None = None) -> int:
                 trackers.append((NavappTracker(seq.kinematics), 1))
             trackers.append((OpenCVWholeFrame(seq.kinematics), 1))
             trackers.append((SkimageBounded(seq.kinematics), circle_every if cfg.curved else 1))
-            for tracker, every in trackers:
-                results, times = run_tracker(tracker, frames, every)
-                s = score(seq, results, times, skip_missing=every > 1)
+            runs = run_interleaved(trackers, frames)
+            for (tracker, every), (results, times, cpu_times) in zip(trackers, runs, strict=True):
+                s = score(seq, results, times, cpu_times, skip_missing=every > 1)
                 s["every"] = every
                 entry[tracker.name] = s
                 print(
                     f"{name:20s} {tracker.name:30s} rmse {_f(s['tip_rmse_mm'], '.3f')} mm, "
-                    f"median {_f(s['median_ms'])} ms",
+                    f"median {_f(s['median_ms'])} ms (CPU {_f(s['median_cpu_ms'])} ms)",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -178,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 if nav and nav["median_ms"]:
                     entry[key]["time_ratio_vs_navapp"] = entry[key]["median_ms"] / nav["median_ms"]
+                if nav and nav["median_cpu_ms"]:
+                    entry[key]["cpu_time_ratio_vs_navapp"] = (
+                        entry[key]["median_cpu_ms"] / nav["median_cpu_ms"]
+                    )
             if nav:
                 rmse_max, ms_max = TARGETS[name]
                 entry["targets"] = {
@@ -185,12 +199,18 @@ def main(argv: list[str] | None = None) -> int:
                     "median_ms_max": ms_max,
                     "rmse_met": nav["tip_rmse_mm"] is not None and nav["tip_rmse_mm"] <= rmse_max,
                     "time_met": nav["median_ms"] is not None and nav["median_ms"] <= ms_max,
+                    "cpu_time_met": nav["median_cpu_ms"] is not None
+                    and nav["median_cpu_ms"] <= ms_max,
                     "invisible_tracked_met": nav["invisible_tracked"] == 0,
                 }
                 peer1 = entry.get(OpenCVWholeFrame.name, {}).get("time_ratio_vs_navapp")
                 peer2 = entry.get(SkimageBounded.name, {}).get("time_ratio_vs_navapp")
+                cpu1 = entry.get(OpenCVWholeFrame.name, {}).get("cpu_time_ratio_vs_navapp")
                 entry["targets"]["opencv_20x_met"] = (
                     peer1 is not None and peer1 >= 20.0 if not cfg.curved else None
+                )
+                entry["targets"]["opencv_20x_cpu_met"] = (
+                    cpu1 is not None and cpu1 >= 20.0 if not cfg.curved else None
                 )
                 entry["targets"]["skimage_faster_met"] = peer2 is not None and peer2 > 1.0
             out["sequences"][name] = entry
@@ -199,13 +219,16 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 c = s["status_counts"]
                 ratio = s.get("time_ratio_vs_navapp")
+                cpu_ratio = s.get("cpu_time_ratio_vs_navapp")
                 label = key if s["every"] == 1 else f"{key} (every {s['every']}th frame)"
                 rows_md.append(
                     f"| {name} | {label} "
                     f"| {s['frames']} | {_f(s['tip_rmse_mm'], '.3f')} | {_f(s['tip_p95_mm'], '.3f')} "
                     f"| {_f(s['tip_max_mm'], '.3f')} | {c['tracked']}/{c['predicted']}/{c['lost']} "
                     f"| {s['invisible_tracked']}/{s['invisible_frames']} | {_f(s['median_ms'])} "
-                    f"| {'1.00' if key == 'navapp' else _f(ratio, '.1f') + 'x'} |"
+                    f"| {_f(s['median_cpu_ms'])} "
+                    f"| {'1' if key == 'navapp' else _f(ratio, '.1f') + 'x'} "
+                    f"| {'1' if key == 'navapp' else _f(cpu_ratio, '.1f') + 'x'} |"
                 )
 
     out["machine"]["load_average_at_end"] = list(os.getloadavg())
@@ -219,9 +242,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         "| sequence | tracker | frames | tip RMSE mm | p95 mm | max mm | tracked/predicted/lost "
-        "| invisible reported tracked | median ms/frame | peer time / navapp time |"
+        "| invisible reported tracked | median ms/frame (wall) | median CPU ms/frame "
+        "| peer / navapp (wall) | peer / navapp (CPU) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows_md:
         print(r)
     if any("targets" in e for e in out["sequences"].values()):
@@ -239,8 +263,10 @@ def main(argv: list[str] | None = None) -> int:
 
             print(
                 f"| {name} | <= {t['tip_rmse_mm_max']} mm: {ok(t['rmse_met'])} "
-                f"| <= {t['median_ms_max']} ms: {ok(t['time_met'])} "
-                f"| {ok(t['invisible_tracked_met'])} | {ok(t['opencv_20x_met'])} "
+                f"| <= {t['median_ms_max']} ms: wall {ok(t['time_met'])}, "
+                f"CPU {ok(t['cpu_time_met'])} "
+                f"| {ok(t['invisible_tracked_met'])} | wall {ok(t['opencv_20x_met'])}, "
+                f"CPU {ok(t['opencv_20x_cpu_met'])} "
                 f"| {ok(t['skimage_faster_met'])} |"
             )
     out_path = Path(args.out)
