@@ -187,10 +187,16 @@ def tracker():
 
 def test_simulate_track_evaluate_end_to_end(tracker, thesis_seq, tmp_path, capsys):
     out_json = tmp_path / "r.json"
-    assert main(["evaluate", str(thesis_seq), "--json", str(out_json)]) == 0
+    plots = tmp_path / "plots"
+    assert main(["evaluate", str(thesis_seq), "--json", str(out_json), "--plots", str(plots)]) == 0
     report = json.loads(out_json.read_text())
     assert report["tip_frames"] == 6
     assert report["tip_rmse_mm"] < 2.0
+    # the tracker ran in process: the filter's model is scored against the fitted truth line
+    assert report["parameters"][0]["name"] == "rho_px"
+    assert report["parameters"][0]["filter_frames"] >= 5
+    names = {p.name for p in plots.iterdir()}
+    assert "error_rho_px.png" in names and any(n.startswith("overlay_") for n in names)
 
 
 def test_black_white_and_needle_free_frames_never_crash(tracker, thesis_seq, tmp_path):
