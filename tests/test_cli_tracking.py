@@ -76,6 +76,10 @@ def test_simulate_refuses_to_overwrite_a_sequence(thesis_seq, capsys):
     assert "\n" not in err
     assert main(["simulate", str(thesis_seq.parent / "zero"), "--frames", "0"]) == 2
     assert "frames must be at least 1" in capsys.readouterr().err
+    small = ["simulate", str(thesis_seq.parent / "small"), "--size", "128", "128"]
+    assert main([*small, "--frames", "3"]) == 2
+    assert "leaves the 128x128 frame" in capsys.readouterr().err
+    assert main([*small, "--frames", "3", "--entry", "10", "20", "--angle", "30"]) == 0
 
 
 def test_evaluate_with_results_reports_plots_and_json(thesis_seq, tmp_path, capsys):

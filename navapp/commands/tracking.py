@@ -43,6 +43,21 @@ def _register_simulate(subparsers) -> None:
     )
     p.add_argument("--radius", type=float, default=200.0, help="curved needle radius mm (200)")
     p.add_argument(
+        "--entry",
+        type=float,
+        nargs=2,
+        default=(120.0, 110.0),
+        metavar=("COLUMN", "ROW"),
+        help="real insertion point in pixels (120 110)",
+    )
+    p.add_argument(
+        "--angle",
+        type=float,
+        default=40.0,
+        metavar="DEG",
+        help="insertion angle from the +column axis toward +row (40)",
+    )
+    p.add_argument(
         "--compositing",
         choices=("replace", "min"),
         default="replace",
@@ -97,6 +112,8 @@ def simulation_config_from_args(args) -> object:
         columns=args.size[0],
         rows=args.size[1],
         radius_mm=args.radius,
+        entry_pixel=tuple(args.entry),
+        insertion_angle_deg=args.angle,
         compositing=args.compositing,
     )
     if args.realistic:

@@ -544,7 +544,7 @@ def simulate_sequence(config: SimulationConfig | None = None) -> SimulatedSequen
         if not geometry.contains_pixel(c, r, margin=2.0):
             raise InputError(
                 f"simulation: the needle leaves the {cfg.columns}x{cfg.rows} frame at depth "
-                f"{s:.0f} px (pixel {c:.0f}, {r:.0f}); change the entry, angle or frame count"
+                f"{s:.0f} px (pixel {c:.0f}, {r:.0f}); change the entry, angle, size or frame count"
             )
 
     base8 = base.as_8bit().astype(np.float32)
@@ -665,4 +665,3 @@ def simulate_sequence(config: SimulationConfig | None = None) -> SimulatedSequen
         rescale_intercept=cfg.rescale_intercept if cfg.twelve_bit else 0.0,
         invisible=frozenset(i + 1 for i in invisible),
     )
-
