@@ -284,3 +284,11 @@ def test_bad_configurations_are_input_errors():
         SimulationConfig(compositing="over")
     with pytest.raises(InputError, match="leaves"):
         simulate_sequence(SimulationConfig(frames=200, insertion_angle_deg=180.0))
+
+
+def test_fallback_base_image_from_pydicom_itself():
+    base = load_base_image(0.352, 300, 200, name="examples_overlay.dcm")
+    assert base.pixels.shape == (200, 300) and base.pixels.max() > 100
+    assert "pydicom" in base.source
+    with pytest.raises(InputError, match="no base MR image"):
+        base_image_path("no-such-file.dcm")
