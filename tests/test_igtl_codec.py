@@ -507,3 +507,53 @@ def test_non_ascii_device_name_roundtrip_and_control_chars_refused():
     header = struct.pack(">H12s20sQQQ", 1, b"STRING", b"a\x01b", 0, 0, 0)
     with pytest.raises(FramingError):
         decode_header(header)
+
+
+def _fuzz_corpus() -> list[bytes]:
+    g = oblique_geometry(4, 5)
+    return [
+        encode(m, version=v)
+        for v in (1, 2)
+        for m in (
+            TransformMessage("T", np.eye(4), metadata={"a": "b"}),
+            StringMessage("S", "hello world", metadata={"k": "v"}),
+            StatusMessage("ST", 5, -1, "NAME", "text"),
+            ImageMessage("I", np.arange(20, dtype=np.int16).reshape(4, 5), g),
+            ImageMessage("V", np.arange(40, dtype=np.float32).reshape(2, 4, 5), g),
+            PointMessage("P", [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], ("a", "b")),
+        )
+    ]
+
+
+def test_fuzzed_bodies_decode_or_raise_protocol_error():
+    """Random corruption with a recomputed CRC: a message or a ProtocolError, nothing else."""
+    rng = np.random.default_rng(2026)
+    outcomes = {"decoded": 0, "refused": 0}
+    for raw in _fuzz_corpus():
+        for _ in range(150):
+            body = bytearray(raw[HEADER_SIZE:])
+            for _ in range(int(rng.integers(1, 6))):
+                body[int(rng.integers(0, len(body)))] = int(rng.integers(0, 256))
+            if rng.random() < 0.3:
+                body = body[: int(rng.integers(0, len(body) + 1))]
+            header = bytearray(raw[:HEADER_SIZE])
+            struct.pack_into(">QQ", header, 42, len(body), crc64(bytes(body)))
+            try:
+                decode(bytes(header), bytes(body))
+                outcomes["decoded"] += 1
+            except ProtocolError:
+                outcomes["refused"] += 1
+    assert outcomes["decoded"] > 0 and outcomes["refused"] > 0
+
+
+def test_fuzzed_headers_decode_or_raise_framing_error():
+    rng = np.random.default_rng(7)
+    for raw in _fuzz_corpus():
+        for _ in range(100):
+            header = bytearray(raw[:HEADER_SIZE])
+            for _ in range(int(rng.integers(1, 4))):
+                header[int(rng.integers(0, HEADER_SIZE))] = int(rng.integers(0, 256))
+            try:
+                decode_header(bytes(header))
+            except FramingError:
+                pass
