@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import platform
 import socket
 import statistics
@@ -255,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {
             "python": platform.python_version(),
             "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load_average_1min": os.getloadavg()[0],
         },
         "phase_request": {"navapp": phase, "pyigtl": peer_phase},
         "position_poll": {"navapp": poll},
