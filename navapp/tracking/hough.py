@@ -269,7 +269,7 @@ def fit_arc(
     fit_kappa: bool,
     correlation_mm: float = 1.0,
     s_range: tuple[float, float] = (-np.inf, np.inf),
-    iterations: int = 4,
+    iterations: int = 3,
 ) -> ArcFit | None:
     """Gauss-Newton refit of ``initial`` on points within ``band_mm`` of the current shape.
 

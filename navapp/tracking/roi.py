@@ -1,24 +1,30 @@
 """Region of interest around the expected needle path (thesis section 3.1, step 2).
 
 The ROI is a band around the expected in-plane curve, from just before the entry
-point to a little past the expected tip; its half width grows with arc length as the
-uncertainty of the expected path does (a direction error moves the path by
-``s * dphi`` at arc length ``s``, a curvature error by ``s^2 dkappa / 2``). Only the
-bounding rectangle of the band is cropped and filtered; band membership is then
-evaluated for the few pixels that matter (candidates, a sparse sample for
-statistics), which keeps the per-frame cost proportional to the needle, not the crop.
+point to a little past the expected tip, whose half width grows with arc length as
+the uncertainty of the expected path does (a direction error moves the path by
+``s * dphi`` at arc length ``s``, a curvature error by ``s^2 dkappa / 2``).
+
+navapp does not crop a bounding rectangle (for a diagonal needle it is mostly
+tissue far from the path): it *straightens* the band. :class:`StraightBand` samples
+the frame on a grid of arc length ``s`` (rows) by lateral offset ``y`` (columns)
+along the expected curve with one bilinear ``cv2.remap``, so only the pixels near
+the path are ever read, every later stage works on a small array whose columns are
+the lateral direction (a valley detector is a column shift, band membership a
+comparison), and a curved band costs the same as a straight one.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 
-__all__ = ["RegionOfInterest", "band_half_width", "roi_around_path"]
+__all__ = ["StraightBand", "band_half_width", "straighten_band"]
 
 
 def band_half_width(
@@ -40,99 +46,123 @@ def band_half_width(
     return np.minimum(base_mm + n_sigma * std, max_mm)
 
 
-@dataclass(frozen=True)
-class RegionOfInterest:
-    """A crop of the frame and the band inside it.
+@dataclass(frozen=True, eq=False)
+class StraightBand:
+    """The ROI band resampled along the expected curve.
 
     Attributes:
         geometry: the frame's plane.
         reference, shape: the expected curve (see :mod:`navapp.tracking.curve`).
-        s_start_mm, s_end_mm: arc-length extent of the band (mm).
-        width_s, width_mm: (K,) half width (mm) of the band sampled at arc lengths (mm).
-        row0, col0, rows, cols: the crop in frame pixels (half-open ``row0 .. row0 + rows``).
+        s: (R,) arc lengths (mm) of the rows.
+        y: (C,) lateral offsets (mm) of the columns, toward the curve's left normal.
+        half_width: (R,) band half width (mm) per row; columns beyond it are context.
+        map_cols, map_rows: (R, C) float32 frame pixel coordinates of every sample.
+        inside_frame: (R, C) bool, the sample lies inside the frame.
     """
 
     geometry: PlaneGeometry
     reference: Reference
     shape: ArcShape
-    s_start_mm: float
-    s_end_mm: float
-    width_s: np.ndarray
-    width_mm: np.ndarray
-    row0: int
-    col0: int
-    rows: int
-    cols: int
+    s: np.ndarray
+    y: np.ndarray
+    half_width: np.ndarray
+    map_cols: np.ndarray
+    map_rows: np.ndarray
+    inside_frame: np.ndarray
 
-    def crop(self, image: np.ndarray) -> np.ndarray:
-        """The crop of ``image`` (rows, cols) covered by this ROI (a view)."""
-        return image[self.row0 : self.row0 + self.rows, self.col0 : self.col0 + self.cols]
+    @property
+    def step_s(self) -> float:
+        return float(self.s[1] - self.s[0])
 
-    def half_width(self, s) -> np.ndarray:
-        """Band half width (mm) at arc lengths ``s``."""
-        return np.interp(s, self.width_s, self.width_mm)
+    @property
+    def step_y(self) -> float:
+        return float(self.y[1] - self.y[0])
 
-    def local_coordinates(self, crop_rc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Arc length and lateral offset (mm) of crop pixels ``crop_rc`` (N, 2) as (row, col)."""
-        sr, sc = self.geometry.pixel_spacing
-        uv = np.column_stack([(crop_rc[:, 1] + self.col0) * sc, (crop_rc[:, 0] + self.row0) * sr])
-        return self.shape.coordinates_local(self.reference.to_local(uv))
+    def sample(self, image: np.ndarray) -> np.ndarray:
+        """(R, C) float32 bilinear samples of ``image`` (the frame's pixels); edge-replicated."""
+        return cv2.remap(
+            np.ascontiguousarray(image, dtype=np.float32),
+            self.map_cols,
+            self.map_rows,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
 
-    def contains(self, s: np.ndarray, lateral: np.ndarray) -> np.ndarray:
-        """Band membership (N,) bool of points with arc length ``s`` and offset ``lateral``."""
-        inside = (s >= self.s_start_mm) & (s <= self.s_end_mm)
-        return inside & (np.abs(lateral) <= self.half_width(s))
+    def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
+        """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
+        return (
+            np.abs(self.y)[None, :] <= (self.half_width + extra_mm)[:, None]
+        ) & self.inside_frame
 
-    def mask(self, step: int = 1) -> np.ndarray:
-        """(rows, cols) bool band mask of the crop (every ``step``-th pixel when step > 1)."""
-        rr, cc = np.mgrid[0 : self.rows : step, 0 : self.cols : step]
-        rc = np.column_stack([rr.ravel(), cc.ravel()]).astype(np.float64)
-        s, lat = self.local_coordinates(rc)
-        return self.contains(s, lat).reshape(rr.shape)
+    def to_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Reference coordinates (N, 2) mm of strip positions (fractional row, column indices)."""
+        s = self.s[0] + np.asarray(rows, dtype=np.float64) * self.step_s
+        y = self.y[0] + np.asarray(cols, dtype=np.float64) * self.step_y
+        centre = self.shape.points_local(s)
+        tang = self.shape.tangents_local(s)
+        return centre + y[:, None] * np.column_stack([-tang[:, 1], tang[:, 0]])
+
+    def lateral_of(self, other: ArcShape) -> np.ndarray:
+        """(R,) lateral offset (mm, strip columns' axis) of ``other`` at each row's arc length.
+
+        Approximates ``other``'s point at the same arc length by its closest point
+        to the row's normal line, which is exact for equal shapes and good to second
+        order in the difference of direction.
+        """
+        pts = other.points_local(self.s)
+        centre = self.shape.points_local(self.s)
+        tang = self.shape.tangents_local(self.s)
+        d = pts - centre
+        along = np.sum(d * tang, axis=1)
+        across = d[:, 1] * tang[:, 0] - d[:, 0] * tang[:, 1]
+        # slide along ``other`` by -along to come back onto the row's normal line
+        t_other = other.tangents_local(self.s)
+        cross = t_other[:, 1] * tang[:, 0] - t_other[:, 0] * tang[:, 1]
+        return across - along * cross
 
 
-def roi_around_path(
+def straighten_band(
     geometry: PlaneGeometry,
     reference: Reference,
     shape: ArcShape,
+    s_start_mm: float,
     s_end_mm: float,
     half_width,
-    *,
-    s_start_mm: float = -2.0,
-    pad_px: int = 0,
-) -> RegionOfInterest | None:
-    """The band ``|lateral| <= half_width(s)``, ``s_start_mm <= s <= s_end_mm``, around ``shape``.
+    context_mm: float,
+    step_mm: float,
+) -> StraightBand | None:
+    """Resample the band ``|y| <= half_width(s)`` (plus ``context_mm`` each side) along ``shape``.
 
-    ``half_width`` maps arc lengths (N,) mm to half widths (N,) mm. ``pad_px`` extra
-    pixels of context are kept around the band's bounding box (for a background
-    filter). Returns None when the band misses the image.
+    ``half_width`` maps arc lengths (N,) mm to half widths (N,) mm; rows are
+    ``step_mm`` apart in ``s``, columns ``step_mm`` apart in ``y``. Returns None when
+    the band misses the frame.
     """
-    s_end_mm = max(float(s_end_mm), s_start_mm + 1.0)
-    s_samples = np.linspace(s_start_mm, s_end_mm, 33)
-    widths = np.asarray(half_width(s_samples), dtype=np.float64)
-    centre = shape.points_plane(reference, s_samples)
-    px = geometry.plane_to_pixel(centre)
-    # the band's outline: centre points pushed sideways by the local half width
-    tangents = shape.tangents_plane(reference, s_samples)
-    normals = np.column_stack([-tangents[:, 1], tangents[:, 0]])
-    outline = np.vstack([centre + normals * widths[:, None], centre - normals * widths[:, None]])
-    opx = np.vstack([px, geometry.plane_to_pixel(outline)])
-    c_lo = max(int(np.floor(opx[:, 0].min())) - pad_px, 0)
-    c_hi = min(int(np.ceil(opx[:, 0].max())) + pad_px + 1, geometry.columns)
-    r_lo = max(int(np.floor(opx[:, 1].min())) - pad_px, 0)
-    r_hi = min(int(np.ceil(opx[:, 1].max())) + pad_px + 1, geometry.rows)
-    if c_hi - c_lo < 3 or r_hi - r_lo < 3:
+    if s_end_mm - s_start_mm < 2 * step_mm:
         return None
-    return RegionOfInterest(
+    s = np.arange(s_start_mm, s_end_mm + 0.5 * step_mm, step_mm)
+    widths = np.asarray(half_width(s), dtype=np.float64)
+    y_max = float(np.max(widths)) + context_mm
+    n_half = int(np.ceil(y_max / step_mm))
+    y = np.arange(-n_half, n_half + 1) * step_mm
+    centre = shape.points_plane(reference, s)
+    tang = shape.tangents_plane(reference, s)
+    normal = np.column_stack([-tang[:, 1], tang[:, 0]])
+    sr, sc = geometry.pixel_spacing
+    cols = (centre[:, 0:1] + y[None, :] * normal[:, 0:1]) / sc
+    rows = (centre[:, 1:2] + y[None, :] * normal[:, 1:2]) / sr
+    inside = (
+        (cols >= 0) & (cols <= geometry.columns - 1) & (rows >= 0) & (rows <= geometry.rows - 1)
+    )
+    if not inside.any():
+        return None
+    return StraightBand(
         geometry,
         reference,
         shape,
-        float(s_start_mm),
-        float(s_end_mm),
-        s_samples,
+        s,
+        y,
         widths,
-        r_lo,
-        c_lo,
-        r_hi - r_lo,
-        c_hi - c_lo,
+        cols.astype(np.float32),
+        rows.astype(np.float32),
+        inside,
     )

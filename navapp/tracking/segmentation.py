@@ -86,54 +86,53 @@ def relative_darkness(
 
 
 def valley_darkness(
-    image: np.ndarray,
-    normal_px,
-    offset_px: float,
+    strip: np.ndarray,
+    offset_px: int,
     smooth_px: float = 1.0,
-    min_contrast: float = 0.15,
-) -> np.ndarray:
-    """Two-sided relative darkness across a known direction (an oriented valley detector).
+    min_contrast: float = 0.5,
+    *,
+    with_sides: bool = False,
+):
+    """Two-sided relative darkness across the columns of a straightened band.
 
-    For every pixel ``p`` of ``image`` (h, w), lightly smoothed by a Gaussian of
-    ``smooth_px``, the two sides ``I(p + d n)`` and ``I(p - d n)`` at ``d = offset_px``
-    along the unit ``normal_px`` (2,) (column, row) are compared with ``I(p)``::
+    ``strip`` (R, C) has the needle running along its rows' axis (see
+    :class:`navapp.tracking.roi.StraightBand`: columns are the lateral direction).
+    After a light Gaussian smoothing (``smooth_px``), every sample ``p`` is compared
+    with the two samples ``offset_px`` columns to either side::
 
-        side = min(I(p + d n), I(p - d n))
-        response = max(side - I(p), 0) / max(side - floor, min_contrast * span)
+        side = min(I(r, c + k), I(r, c - k))
+        response = max(side - I(r, c), 0) / max(side - floor, min_contrast * span)
 
-    i.e. which fraction of the signal on *both* sides is missing at ``p``. A needle's
-    void (or the thesis' blurred black line) is darker than both its sides; an edge,
-    or dark tissue next to a bright structure, is darker than one side only and
-    scores zero, where a black-hat would light it up. ``floor`` and ``span`` are the
-    crop's 1st percentile and 1st-99th percentile range, so the response (float32,
-    0..1) is invariant to ``a * I + b`` with ``a > 0``; a flat image gives zeros.
+    i.e. how much of the signal on *both* sides is missing at ``p``. A needle's void
+    (or the thesis' blurred black line) is darker than both its sides; an edge, or
+    dark tissue beside a bright structure, is darker than one side only and scores
+    zero where a black-hat would light it up. ``floor`` and ``span`` are the strip's
+    1st percentile and 1st-99th percentile range, so the response (float32, about
+    0..1) is invariant to ``a * I + b`` with ``a > 0``; ``min_contrast`` blends
+    between relative darkness (0: a fraction of the local signal) and absolute
+    darkness (1: a fraction of the strip's range). A flat strip gives zeros; the
+    ``offset_px`` outermost columns on each side compare with replicated edges.
+
+    With ``with_sides`` returns ``(response, sides, smoothed)``: ``sides`` is
+    ``(side - floor) / span`` (R, C), how much signal surrounds each sample (whether a
+    void there could be seen at all), ``smoothed`` the smoothed strip.
     """
-    img = np.ascontiguousarray(image, dtype=np.float32)
+    img = np.ascontiguousarray(strip, dtype=np.float32)
     if smooth_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), smooth_px, borderType=cv2.BORDER_REPLICATE)
-    sub = img[::3, ::3]
-    lo, hi = np.percentile(sub, [1.0, 99.0])
+    lo, hi = np.percentile(img[::3, ::3], [1.0, 99.0])
     span = float(hi - lo)
     if not np.isfinite(span) or span <= 1e-12 * max(abs(float(hi)), 1.0):
-        return np.zeros_like(img)
-    n = np.asarray(normal_px, dtype=np.float64)
-    n = n / max(float(np.hypot(n[0], n[1])), 1e-12)
-    h, w = img.shape
-    sides = []
-    for sign in (1.0, -1.0):
-        shift = np.float32([[1, 0, sign * offset_px * n[0]], [0, 1, sign * offset_px * n[1]]])
-        sides.append(
-            cv2.warpAffine(
-                img,
-                shift,
-                (w, h),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_REPLICATE,
-            )
-        )
-    side = np.minimum(sides[0], sides[1])
+        zeros = np.zeros_like(img)
+        return (zeros, zeros.copy(), img) if with_sides else zeros
+    k = max(int(offset_px), 1)
+    padded = cv2.copyMakeBorder(img, 0, 0, k, k, cv2.BORDER_REPLICATE)
+    side = np.minimum(padded[:, 2 * k :], padded[:, : -2 * k])
     den = np.maximum(side - np.float32(lo), np.float32(min_contrast * span))
-    return np.maximum(side - img, 0.0) / den
+    response = np.maximum(side - img, 0.0) / den
+    if with_sides:
+        return response, (side - np.float32(lo)) / np.float32(span), img
+    return response
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ __all__ = [
     "ArtifactEnd",
     "FusedTip",
     "find_artifact_end",
+    "find_void_end",
     "fuse_tip",
     "sample_along",
     "tip_on_shape",
@@ -108,16 +109,26 @@ def find_artifact_end(
     min_shaft_mm: float = 3.0,
     min_contrast: float = 3.0,
     sigma_floor_mm: float = 0.25,
+    visibility: np.ndarray | None = None,
+    min_visibility: float = 0.0,
+    beyond_mm: float = 3.0,
 ) -> ArtifactEnd | None:
     """The artifact's end from a response ``profile`` (M,) sampled at arc lengths ``profile_s`` (M,).
 
     The shaft level is the median response over the ``min_shaft_mm``.. before the
-    search window; the end is the last crossing of half-way between the shaft level
-    and ``background`` inside ``expected_mm +- search_mm``, linearly interpolated,
-    provided the response stays above half-way for ``min_shaft_mm`` before it.
+    search window; the end is the downward crossing of half-way between the shaft
+    level and ``background`` inside ``expected_mm +- search_mm`` nearest to
+    ``expected_mm`` (nearest-neighbour association: a gap before the tip or a dark
+    structure beyond it make other crossings), linearly interpolated, provided the
+    response stays above half-way for ``min_shaft_mm`` before it.
     Returns None when the shaft is not contrasted enough (``min_contrast`` noise
     units) or when no crossing lies inside the window (the artifact ends before the
     window: a gap or a short void; or runs past it).
+
+    ``visibility`` (M,), when given, is the signal around the profile (0 = none,
+    1 = the frame's bright end): a void can only end *visibly* where there is tissue
+    signal to lose, so an end whose next ``beyond_mm`` average below
+    ``min_visibility`` is not an end but dark tissue, and None is returned.
     """
     s = np.asarray(profile_s, dtype=np.float64)
     p = np.asarray(profile, dtype=np.float64)
@@ -137,7 +148,8 @@ def find_artifact_end(
     if contrast < min_contrast:
         return None
     half = 0.5 * (shaft + background)
-    pf = np.where(ok, p, background)
+    # unknown samples (NaN: no signal to lose) count as "still dark": never an end
+    pf = np.where(ok, p, np.inf)
     above = pf >= half
     win = np.nonzero((s >= lo) & (s <= hi))[0]
     if len(win) < 2:
@@ -145,17 +157,96 @@ def find_artifact_end(
     # last index in the window that is above half-way and followed by one below
     starts = win[:-1]
     crossings = starts[above[starts] & ~above[starts + 1]]
-    if len(crossings) == 0:
-        return None
-    i = int(crossings[-1])
     n_shaft = max(int(np.ceil(min_shaft_mm / step)), 1)
-    if i - n_shaft < 0 or not above[i - n_shaft : i + 1].mean() >= 0.7:
+    best = None
+    for i in crossings.tolist():
+        # a shaft before the crossing
+        if i - n_shaft < 0 or above[i - n_shaft : i + 1].mean() < 0.7 or not np.isfinite(pf[i]):
+            continue
+        frac = (pf[i] - half) / max(pf[i] - pf[i + 1], 1e-12)
+        end = float(s[i] + frac * step)
+        if visibility is not None and min_visibility > 0:
+            beyond = (s > end) & (s <= end + beyond_mm) & np.isfinite(visibility)
+            if not beyond.any() or float(np.mean(visibility[beyond])) < min_visibility:
+                continue
+        if best is None or abs(end - expected_mm) < abs(best[0] - expected_mm):
+            best = (end, i)
+    if best is None:
         return None
-    frac = (pf[i] - half) / max(pf[i] - pf[i + 1], 1e-12)
-    end = float(s[i] + frac * step)
+    end, i = best
     slope = abs(pf[i] - pf[i + 1]) / step
     sigma = max(sigma_floor_mm, noise / max(slope, 1e-12))
     return ArtifactEnd(end, float(sigma), float(contrast))
+
+
+def find_void_end(
+    profile_s: np.ndarray,
+    intensity: np.ndarray,
+    expected_mm: float,
+    search_mm: float,
+    noise: float,
+    *,
+    inner_mm: tuple[float, float] = (1.0, 3.5),
+    min_step: float = 4.0,
+    relative_peak: float = 0.5,
+    sigma_floor_mm: float = 0.25,
+) -> ArtifactEnd | None:
+    """Where the needle's dark void ends along the needle, from the centreline intensity.
+
+    ``intensity`` (M,) is the (smoothed) image along the needle at arc lengths
+    ``profile_s`` (M,) mm. A void ends with a *step up*: for every candidate ``s`` in
+    ``expected_mm +- search_mm`` the step is ``median(I beyond) - median(I before)``,
+    the medians taken over ``inner_mm`` (from, to) mm on either side, a robust
+    matched filter for a step that ignores the texture further away. Candidates are
+    the local maxima of the step at least ``min_step`` noise units and
+    ``relative_peak`` of the largest one; the one nearest ``expected_mm`` wins
+    (a gap or a dark structure make other steps). The end is refined to where the
+    intensity crosses half-way between the two medians, linearly interpolated.
+    Returns None when no step qualifies (the tip is in dark tissue, or beyond the view).
+    """
+    s = np.asarray(profile_s, dtype=np.float64)
+    v = np.asarray(intensity, dtype=np.float64)
+    if len(s) < 8:
+        return None
+    step = float(s[1] - s[0])
+    a, b = (max(round(x / step), 1) for x in inner_mm)
+    width = b - a + 1
+    n = len(v)
+    idx = np.nonzero((s >= expected_mm - search_mm) & (s <= expected_mm + search_mm))[0]
+    idx = idx[(idx - b >= 0) & (idx + b < n)]
+    if len(idx) < 3:
+        return None
+    windows = np.lib.stride_tricks.sliding_window_view(v, width)  # windows[j] = v[j:j+width]
+    before = np.median(windows[idx - b], axis=1)
+    beyond = np.median(windows[idx + a], axis=1)
+    ok = np.isfinite(before) & np.isfinite(beyond)
+    stepv = np.where(ok, beyond - before, -np.inf)
+    noise = max(float(noise), 1e-12)
+    best_val = float(np.max(stepv))
+    if not np.isfinite(best_val) or best_val < min_step * noise:
+        return None
+    interior = np.zeros(len(idx), dtype=bool)
+    interior[1:-1] = (stepv[1:-1] >= stepv[:-2]) & (stepv[1:-1] >= stepv[2:])
+    cand = np.nonzero(interior & (stepv >= max(relative_peak * best_val, min_step * noise)))[0]
+    if len(cand) == 0:
+        cand = np.array([int(np.argmax(stepv))])
+    j = int(cand[np.argmin(np.abs(s[idx[cand]] - expected_mm))])
+    i = int(idx[j])
+    half = 0.5 * (before[j] + beyond[j])
+    # refine: the upward crossing of half-way nearest to the candidate, within the windows
+    lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
+    seg = v[lo_i : hi_i + 2]
+    cross = np.nonzero((seg[:-1] < half) & (seg[1:] >= half))[0]
+    if len(cross):
+        k = int(cross[np.argmin(np.abs(cross + lo_i - i))]) + lo_i
+        frac = (half - v[k]) / max(v[k + 1] - v[k], 1e-12)
+        end = float(s[k] + frac * step)
+        slope = (v[k + 1] - v[k]) / step
+    else:
+        end = float(s[i])
+        slope = stepv[j] / max(inner_mm[1], step)
+    sigma = max(sigma_floor_mm, noise / max(abs(slope), 1e-12))
+    return ArtifactEnd(end, float(sigma), float(stepv[j] / noise))
 
 
 @dataclass(frozen=True)

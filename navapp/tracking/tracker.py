@@ -38,15 +38,13 @@ from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_ar
 from navapp.tracking.kalman import CHI2_999, KalmanFilter
 from navapp.tracking.prior import PlanePrior, project_kinematics
 from navapp.tracking.result import TipSource, TrackResult, TrackStatus
-from navapp.tracking.roi import RegionOfInterest, band_half_width, roi_around_path
+from navapp.tracking.roi import StraightBand, band_half_width, straighten_band
 from navapp.tracking.segmentation import (
     DarknessLevel,
     darkness_level,
-    relative_darkness,
-    structuring_size_px,
     valley_darkness,
 )
-from navapp.tracking.tip import find_artifact_end, fuse_tip, sample_along, tip_source_for_weight
+from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
 
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
@@ -98,7 +96,6 @@ class TrackerConfig:
     roi_max_mm: float = 20.0
     roi_ahead_mm: float = 10.0
     hough_max_direction_deg: float = 15.0
-    background_width_mm: float = 8.0
     smooth_mm: float = 0.35
     background_gap_mm: float = 1.0
     noise_factor: float = 3.0
@@ -111,16 +108,16 @@ class TrackerConfig:
     correlation_mm: float = 1.5
     min_coverage: float = 0.7
     min_snr: float = 8.0
-    null_offsets_mm: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+    null_offsets_mm: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0)
     score_quantile: float = 50.0
     min_null_spread: float = 0.1
-    response: str = "valley"
     valley_offset_mm: float = 3.0
     min_contrast: float = 0.5
     min_length_mm: float = 5.0
     end_search_mm: float = 8.0
     void_tip_offset_mm: float = 0.0
-    sigma_end_floor_mm: float = 0.25
+    sigma_end_floor_mm: float = 0.4
+    min_visibility: float = 0.05
     lost_after_missed: int = 40
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -130,8 +127,9 @@ class Detection:
     """One frame's detection before the filter.
 
     ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
-    and ``snr`` the quality figures; ``roi``, ``response`` (the ROI crop's black-hat)
-    and ``level`` are kept for the tip search.
+    and ``snr`` the quality figures; ``band``, ``profile`` (R,) (the smoothed intensity along
+    the detection, per band row, NaN where there is no signal), ``visibility`` (R,) (signal beside it, 0..1) and ``level``
+    are kept for the tip search.
     """
 
     shape: ArcShape
@@ -139,8 +137,9 @@ class Detection:
     coverage: float
     snr: float
     rms_mm: float
-    roi: RegionOfInterest
-    response: np.ndarray
+    band: StraightBand
+    profile: np.ndarray
+    visibility: np.ndarray
     level: DarknessLevel
 
 
@@ -257,7 +256,7 @@ class NeedleTracker:
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
-            end = self._artifact_end(detection, prior, shape, s_kin + f.x[_B])
+            end = self._artifact_end(detection, s_kin + f.x[_B])
             fused_arc, source = self._fuse_end(end, s_kin)
             self._missed = 0
             status = TrackStatus.TRACKED
@@ -272,18 +271,16 @@ class NeedleTracker:
         tip_uv = shape.points_plane(prior.reference, [fused_arc])[0]
         tan_uv = shape.tangents_plane(prior.reference, [fused_arc])[0]
         tip_px = prior.geometry.plane_to_pixel(tip_uv)[0]
-        if self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
+        lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
             tip_px[0], tip_px[1], margin=-20.0
-        ):
-            status = TrackStatus.LOST
-        elapsed = (time.perf_counter() - t0) * 1000.0
+        )
         detection_model = (
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
         )
-        if status is TrackStatus.LOST:
+        if lost:
             return TrackResult(
                 frame.instance,
-                status,
+                TrackStatus.LOST,
                 None,
                 None,
                 None,
@@ -292,7 +289,7 @@ class NeedleTracker:
                 prediction_model,
                 TipSource.KINEMATICS,
                 depth,
-                elapsed,
+                (time.perf_counter() - t0) * 1000.0,
             )
         tip_lps = prior.geometry.plane_to_patient(tip_uv)[0]
         direction = normalize(prior.geometry.plane_direction_to_patient(tan_uv)[0])
@@ -308,7 +305,7 @@ class NeedleTracker:
             prediction_model,
             source,
             depth,
-            elapsed,
+            (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
 
@@ -333,49 +330,44 @@ class NeedleTracker:
     ) -> Detection | None:
         c = self.config
         geometry = prior.geometry
-        spacing = min(geometry.pixel_spacing)
+        step = min(geometry.pixel_spacing)
         se, sp, sk = (math.sqrt(max(P[i, i], 0.0)) for i in (_E, _PHI, _KAPPA))
         sb = math.sqrt(max(P[_B, _B], 0.0))
         s_end = s_tip + max(c.roi_ahead_mm, 3.0 * sb)
         if s_end < c.min_length_mm:
             return None
-        base = c.roi_base_mm
 
         def half_width(s):
-            return band_half_width(s, base, se, sp, sk, c.roi_sigmas, c.roi_max_mm)
+            return band_half_width(s, c.roi_base_mm, se, sp, sk, c.roi_sigmas, c.roi_max_mm)
 
-        k_px = structuring_size_px(c.background_width_mm, spacing)
-        roi = roi_around_path(
-            geometry, prior.reference, shape, s_end, half_width, pad_px=k_px // 2 + 1
+        context = c.valley_offset_mm + max(c.null_offsets_mm) + 1.0
+        band = straighten_band(
+            geometry, prior.reference, shape, -2.0, s_end, half_width, context, step
         )
-        if roi is None:
+        if band is None:
             return None
-        crop = roi.crop(frame.pixels)
-        response = self._response(crop, prior, shape, s_tip, spacing)
-        stats_step = max(1, round(1.0 / spacing))  # about one sample per mm^2
-        rr, cc = np.mgrid[0 : roi.rows : stats_step, 0 : roi.cols : stats_step]
-        grid = np.column_stack([rr.ravel(), cc.ravel()]).astype(np.float64)
-        gs, gl = roi.local_coordinates(grid)
-        # local background: the crop around the band, outside it
-        outside = ~roi.contains(gs, gl + np.sign(gl) * c.background_gap_mm)
-        if outside.sum() < 20:
+        strip = band.sample(frame.pixels)
+        k = max(1, round(c.valley_offset_mm / step))
+        response, sides, smoothed = valley_darkness(
+            strip, k, c.smooth_mm / step, c.min_contrast, with_sides=True
+        )
+        response[~band.inside_frame] = 0.0
+        # local background: the band's surroundings, clear of the shifted-edge columns
+        ring = ~band.band_mask(c.background_gap_mm) & band.inside_frame
+        ring[:, :k] = False
+        ring[:, -k:] = False
+        samples = response[::2][ring[::2]]
+        if samples.size < 20:
             return None
-        samples = response[rr.ravel()[outside], cc.ravel()[outside]]
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
         if not level.usable:
             return None
-        rows_i, cols_i = np.nonzero(response > level.level)
+        cand = band.band_mask() & (response > level.level)
+        rows_i, cols_i = np.nonzero(cand)
         if len(rows_i) < 10:
             return None
-        cand = np.column_stack([rows_i, cols_i]).astype(np.float64)
-        cs, cl = roi.local_coordinates(cand)
-        keep = roi.contains(cs, cl)
-        if keep.sum() < 10:
-            return None
-        sr, sc = geometry.pixel_spacing
-        uv = np.column_stack([(cand[keep, 1] + roi.col0) * sc, (cand[keep, 0] + roi.row0) * sr])
-        local = prior.reference.to_local(uv)
-        weights = response[rows_i[keep], cols_i[keep]] - level.level
+        local = band.to_local(rows_i, cols_i)
+        weights = (response[rows_i, cols_i] - level.level).astype(np.float64)
         peak = self._hough(local, weights, shape, se, sp, sk)
         if peak is None:
             return None
@@ -390,21 +382,7 @@ class NeedleTracker:
         )
         if fit is None:
             return None
-        return self._quality(fit, response, roi, prior, level, s_tip)
-
-    def _response(self, crop, prior: PlanePrior, shape: ArcShape, s_tip: float, spacing: float):
-        c = self.config
-        if c.response == "black-hat":
-            k_px = structuring_size_px(c.background_width_mm, spacing)
-            return relative_darkness(crop, k_px, c.smooth_mm / spacing)
-        # the valley detector looks across the expected path's mean direction
-        mid = shape.tangents_plane(prior.reference, [0.5 * max(s_tip, 1.0)])[0]
-        sr, sc = prior.geometry.pixel_spacing
-        t_px = np.array([mid[0] / sc, mid[1] / sr])
-        normal_px = np.array([-t_px[1], t_px[0]])
-        return valley_darkness(
-            crop, normal_px, c.valley_offset_mm / spacing, c.smooth_mm / spacing, c.min_contrast
-        )
+        return self._quality(fit, band, response, sides, smoothed, level, s_tip)
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
         c = self.config
@@ -449,40 +427,60 @@ class NeedleTracker:
         )
         return None if peak is None else peak.shape
 
-    def _line_scores(self, response, roi: RegionOfInterest, prior: PlanePrior, shape, s_max):
-        """Response along ``shape`` and along parallel copies shifted sideways (the null).
+    @staticmethod
+    def _along(band: StraightBand, response: np.ndarray, shape: ArcShape, offsets) -> np.ndarray:
+        """Response (R, K) along ``shape`` shifted sideways by ``offsets`` (K,) mm, per strip row.
 
-        Returns the profile (M,) along the shape (max over +-0.6 mm) and the
-        ``score_quantile`` of the profile of every shifted copy (K,).
+        Linear interpolation across the strip's columns; NaN outside the strip or frame.
         """
-        c = self.config
-        s = np.arange(0.0, s_max, 0.5)
-        offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
-        lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
-        grid = sample_along(
-            response, (roi.row0, roi.col0), prior.geometry, prior.reference, shape, s, lateral
-        )
-        with np.errstate(all="ignore"):
-            prof = np.nanmax(grid[:, :3], axis=1)
-            null = np.nanpercentile(grid[:, 3:], c.score_quantile, axis=0)
-        return prof, null[np.isfinite(null)]
+        y_fit = band.lateral_of(shape)
+        pos = (
+            y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
+        ) / band.step_y
+        n_cols = response.shape[1]
+        c0 = np.floor(pos).astype(np.int64)
+        ok = (c0 >= 0) & (c0 < n_cols - 1)
+        c0c = np.clip(c0, 0, n_cols - 2)
+        f = pos - c0
+        r = np.arange(response.shape[0])[:, None]
+        v = response[r, c0c] * (1.0 - f) + response[r, c0c + 1] * f
+        ok &= band.inside_frame[r, c0c] & band.inside_frame[r, c0c + 1]
+        return np.where(ok, v, np.nan)
 
-    def _quality(self, fit, response, roi, prior, level, s_tip) -> Detection | None:
+    def _quality(
+        self, fit, band: StraightBand, response, sides, smoothed, level, s_tip
+    ) -> Detection | None:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
-        s_check = max(min(s_tip, roi.s_end_mm), c.min_length_mm)
-        prof, null = self._line_scores(response, roi, prior, fit.shape, s_check)
-        valid = np.isfinite(prof)
-        if valid.sum() < 4 or len(null) < 4:
+        s_check = max(min(s_tip, float(band.s[-1])), c.min_length_mm)
+        rows = (band.s >= 0.0) & (band.s <= s_check)
+        if rows.sum() < 4:
             return None
-        score = float(np.percentile(prof[valid], c.score_quantile))
+        offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
+        lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
+        grid = self._along(band, response, fit.shape, lateral)
+        visibility = self._along(band, sides, fit.shape, [0.0])[:, 0]
+        intensity = self._along(band, smoothed, fit.shape, [0.0])[:, 0]
+        # a void can only be seen to end where there is signal to lose
+        intensity[~(visibility >= c.min_visibility)] = np.nan
+        grid = grid[rows]
+        prof = grid[:, :3]
+        valid = np.isfinite(prof).all(axis=1)
+        if valid.sum() < 4:
+            return None
+        prof = prof[valid].max(axis=1)
+        nulls = grid[:, 3:]
+        keep = np.isfinite(nulls).mean(axis=0) > 0.5
+        if keep.sum() < 4:
+            return None
+        null = np.percentile(np.nan_to_num(nulls[:, keep], nan=0.0), c.score_quantile, axis=0)
+        score = float(np.percentile(prof, c.score_quantile))
         centre = float(np.median(null))
         spread = max(
             1.4826 * float(np.median(np.abs(null - centre))), c.min_null_spread * level.scale
         )
         snr = (score - centre) / spread
-        above = valid & (prof > centre + 2.0 * spread)
-        coverage = float(above.sum()) / max(len(prof), 1)
+        coverage = float(np.sum(prof > centre + 2.0 * spread)) / max(int(rows.sum()), 1)
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
@@ -492,31 +490,25 @@ class NeedleTracker:
         cov = fit.covariance.copy()
         floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
         cov[np.diag_indices(3)] += floor
-        return Detection(fit.shape, cov, coverage, snr, fit.rms, roi, response, level)
+        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, intensity, visibility, level)
 
     # ------------------------------------------------------------------- tip
-    def _artifact_end(self, det: Detection, prior: PlanePrior, shape: ArcShape, s_expected):
-        """The artifact's end near ``s_expected`` in the detection's response; None if unseen."""
+    def _artifact_end(self, det: Detection, s_expected: float):
+        """The void's end near ``s_expected`` along the detection; None if unseen."""
         c = self.config
-        roi = det.roi
-        lo = max(s_expected - c.end_search_mm - 15.0, 0.0)
-        hi = min(s_expected + c.end_search_mm + 2.0, roi.s_end_mm)
-        if hi - lo < 4.0:
+        prof = det.profile
+        finite = np.isfinite(prof)
+        if finite.sum() < 8:
             return None
-        s = np.arange(lo, hi, 0.5)
-        lateral = np.array([-0.6, 0.0, 0.6])
-        grid = sample_along(
-            det.response, (roi.row0, roi.col0), prior.geometry, prior.reference, shape, s, lateral
-        )
-        with np.errstate(all="ignore"):
-            prof = np.nanmax(grid, axis=1)
-        return find_artifact_end(
-            s,
+        # intensity noise: spread of successive differences along the shaft
+        d = np.diff(prof[finite])
+        noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
+        return find_void_end(
+            det.band.s,
             prof,
             s_expected,
             c.end_search_mm,
-            det.level.background,
-            det.level.noise,
+            max(noise, 1e-6 * float(np.nanmax(np.abs(prof)))),
             sigma_floor_mm=c.sigma_end_floor_mm,
         )
 
