@@ -95,6 +95,22 @@ class SimulationConfig:
         compositing: "replace" (ImageJ transparent-white copy) or "min".
         frame_interval_s: time between frames.
         seed: seeds every random choice (noise, gaps, distractors, errors, invisibility).
+
+    Realism (see the module docstring; ``realistic()`` sets the marked values):
+        artifact (on), artifact_width_factor (void width / needle diameter),
+            void_depth (fraction of signal lost at the void's centre), rim_gain
+            (relative brightening of the rim).
+        gaps (on), gap_count, gap_length_mm (min, max): fixed along the shaft.
+        void_tip_offset_mm (-0.5): where the void ends relative to the real tip.
+        noise_fraction (0.08): Rician sigma / median tissue signal.
+        twelve_bit (on), rescale_slope, rescale_intercept: stored 0..4095 values.
+        oblique_deg (25): tilt of the imaging plane.
+        kinematic_errors (on): entry_error_mm (in plane; 30 % of it off plane),
+            direction_error_deg (in plane; 30 % of it off plane), radius_error_fraction,
+            depth_bias_mm, depth_scale_error (reported = real x (1 + e) + bias + noise),
+            depth_noise_mm (per-frame sd).
+        distractors (on), distractor_count.
+        invisible_fraction (0.06): frames without a visible needle.
     """
 
     curved: bool = False
