@@ -181,7 +181,7 @@ def _crc_lanes(words: np.ndarray, lanes: int, crc: int) -> int:
     for row in cols:
         np.right_shift(reg, s48, out=idx)
         np.bitwise_xor(idx, row, out=idx)
-        np.take(t16, idx.view(np.int64), out=tmp)
+        t16.take(idx.view(np.int64), out=tmp)
         np.left_shift(reg, s16, out=reg)
         np.bitwise_xor(reg, tmp, out=reg)
     level = 0
