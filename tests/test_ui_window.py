@@ -327,3 +327,30 @@ def test_read_matrix_file(tmp_path):
 
     with pytest.raises(InputError, match="16 numbers"):
         read_matrix_file(path)
+
+
+def test_simulated_scanner_streams_frames_into_the_3d_view(loaded, qtbot):
+    w = loaded
+    centre = lps_to_ras(w.session.volume.center_lps)
+    w.session.set_plan(Plan.from_ras(centre, centre + np.array([-5.0, 0.0, -30.0])))
+    assert not w.main_tab.start_sequence_button.isEnabled()
+    w.simulated_tab.scanner_button.click()
+    qtbot.waitUntil(lambda: w.session.scanner_link.state.value == "connected", timeout=10000)
+    scanner = w.links.simulators.scanner
+    assert "listening" in w.simulated_tab.scanner_state.text()
+    w.main_tab.plane_button.click()
+    w.main_tab.start_sequence_button.click()
+    qtbot.waitUntil(lambda: w.links.scanner.frames_received >= 2, timeout=10000)
+    assert scanner.streaming
+    applied = [plane for _t, plane, _name in scanner.applied_planes()]
+    assert applied, "PLANE_0 reached the scanner"
+    np.testing.assert_allclose(
+        applied[-1].centre, (w.session.target_lps + w.session.entry_lps) / 2, atol=1e-3
+    )
+    assert w.scene.frame.visible
+    assert "frames" in w.status_scanner.text()
+    w.main_tab.stop_sequence_button.click()
+    qtbot.waitUntil(lambda: not scanner.streaming, timeout=5000)
+    w.simulated_tab.scanner_button.click()  # stop it: the link goes down with it
+    assert w.links.simulators.scanner is None
+    assert w.session.scanner_link.state.value == "disconnected"

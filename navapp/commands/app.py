@@ -28,6 +28,20 @@ def register(subparsers) -> None:
         default=None,
         help="folder for the demo's PNG files when there is no display (default: the cache folder)",
     )
+    parser.add_argument(
+        "--screenshot",
+        type=Path,
+        default=None,
+        help="save the window as this PNG once the demo (or the load) is done, then exit",
+    )
+    parser.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        metavar=("WIDTH", "HEIGHT"),
+        default=None,
+        help="window size in pixels",
+    )
     parser.set_defaults(func=run_from_args)
 
 
@@ -39,4 +53,6 @@ def run_from_args(args: argparse.Namespace) -> int:
         demo=bool(getattr(args, "demo", False)),
         out_dir=getattr(args, "out", None),
         volume_path=getattr(args, "volume", None),
+        screenshot=getattr(args, "screenshot", None),
+        size=tuple(args.size) if getattr(args, "size", None) else None,
     )

@@ -266,6 +266,19 @@ class Demo:
         else:
             self.notes.append(f"robot verdict: refused ({verdict.reason})")
         self.notes.append(f"robot phase: {w.session.robot_phase}")
+        scanner = w.links.scanner
+        if not scanner.connected:
+            self._finish()
+            return
+        # Real-time imaging in the plane of the path, shown at its pose in the 3D view.
+        scanner.send_plane_along_path()
+        scanner.start_sequence()
+        self._wait(lambda: scanner.frames_received > 1, self._imaging, "a scanner frame")
+
+    def _imaging(self) -> None:
+        self.notes.append(
+            f"scanner: streaming in the plane of the path ({self.window.links.scanner.frames_received} frame(s) so far)"
+        )
         self._finish()
 
     def _finish(self) -> None:
@@ -292,8 +305,18 @@ def write_pngs(window, out_dir: Path) -> list[Path]:
     return written
 
 
-def run_gui(demo: bool = False, out_dir: Path | None = None, volume_path: str | None = None) -> int:
-    """Open the window (and run the demo in it); headless, render the demo to PNGs and exit."""
+def run_gui(
+    demo: bool = False,
+    out_dir: Path | None = None,
+    volume_path: str | None = None,
+    screenshot: Path | None = None,
+    size: tuple[int, int] | None = None,
+) -> int:
+    """Open the window (and run the demo in it); headless, render the demo to PNGs and exit.
+
+    With ``screenshot`` the window is saved to that PNG once the demo (or the volume
+    load) has finished, and the app exits.
+    """
     headless = not display_available()
     if headless:
         if not demo:
@@ -318,8 +341,19 @@ def run_gui(demo: bool = False, out_dir: Path | None = None, volume_path: str | 
     from navapp.ui.main_window import MainWindow
 
     window = MainWindow()
+    if size is not None:
+        window.resize(*size)
     window.show()
     exit_code = [0]
+
+    def take_screenshot_and_quit() -> None:
+        window.statusBar().clearMessage()
+        window.render_all()
+        app.processEvents()
+        written = window.save_screenshot(screenshot)
+        print(f"navapp: window screenshot written to {written}")
+        window.close()
+        app.quit()
 
     if demo:
 
@@ -332,6 +366,9 @@ def run_gui(demo: bool = False, out_dir: Path | None = None, volume_path: str | 
                 print("demo: views and window written to:")
                 for path in paths:
                     print(f"  {path}")
+            if screenshot is not None:
+                QTimer.singleShot(200, take_screenshot_and_quit)
+            elif headless:
                 window.close()
                 app.quit()
 
@@ -356,6 +393,8 @@ def run_gui(demo: bool = False, out_dir: Path | None = None, volume_path: str | 
                 window.open_dicom_folder(path) if path.is_dir() else window.open_volume_file(path)
             ),
         )
+    if screenshot is not None and not demo:
+        QTimer.singleShot(3000, take_screenshot_and_quit)
     app.exec()
     window.shutdown()
     return exit_code[0]

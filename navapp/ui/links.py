@@ -441,7 +441,7 @@ class ScannerController:
         along = plan.direction_lps
         across = orthonormal_frame(along)[:, 0]
         centre = (plan.target_lps + plan.entry_lps) / 2.0
-        plane = PlaneGeometry.from_centre(centre, along, across, (1.0, 1.0), 256, 256)
+        plane = PlaneGeometry.from_centre(centre, along, across, (1.0, 1.0), 160, 160)
         sent = self.link.send_plane(plane, 0)
         if not sent:
             self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")

@@ -348,10 +348,7 @@ class MainWindow(QMainWindow):
                 f" | phase <b><span style='color:{phase_colour}'>{phase}</span></b>"
             )
         elif field == "scanner_link":
-            colour = {"connected": "#1b8a3a", "error": "#c0392b"}.get(value.state.value, "#6b6b6b")
-            self.status_scanner.setText(
-                f"scanner: <span style='color:{colour}'>{value.state.value}</span>"
-            )
+            self.show_scanner_frames(self.links.scanner.frames_received)
         elif field == "robot_position_lps":
             self._update_robot_actor()
             self.render_all()
@@ -795,10 +792,14 @@ class MainWindow(QMainWindow):
         self.links.scanner.disconnect()
 
     def show_scanner_frames(self, count: int) -> None:
-        status = self.session.scanner_link
-        self.status_scanner.setText(
-            f"scanner: <span style='color:#1b8a3a'>{status.state.value}</span>, {count} frames"
+        """Status bar: the scanner link state and the number of frames received."""
+        state = self.session.scanner_link.state.value
+        colour = {"connected": "#1b8a3a", "error": "#c0392b", "stale": "#b07800"}.get(
+            state, "#6b6b6b"
         )
+        text = "connected, no image for 2 s" if state == "stale" else state
+        frames = f", {count} frames" if count else ""
+        self.status_scanner.setText(f"scanner: <span style='color:{colour}'>{text}</span>{frames}")
 
     def request_phase(self, phase: str) -> None:
         """A workphase button. MOVE_TO_TARGET asks for confirmation first."""
