@@ -130,16 +130,19 @@ def straighten_band(
     half_width,
     context_mm: float,
     step_mm: float,
+    step_s_mm: float | None = None,
 ) -> StraightBand | None:
     """Resample the band ``|y| <= half_width(s)`` (plus ``context_mm`` each side) along ``shape``.
 
-    ``half_width`` maps arc lengths (N,) mm to half widths (N,) mm; rows are
-    ``step_mm`` apart in ``s``, columns ``step_mm`` apart in ``y``. Returns None when
-    the band misses the frame.
+    ``half_width`` maps arc lengths (N,) mm to half widths (N,) mm; columns are
+    ``step_mm`` apart in ``y``. Returns None when
+    the band misses the frame. ``step_s_mm`` (default ``step_mm``) sets the rows'
+    spacing separately: the needle varies slowly along its length.
     """
-    if s_end_mm - s_start_mm < 2 * step_mm:
+    ds = step_mm if step_s_mm is None else float(step_s_mm)
+    if s_end_mm - s_start_mm < 2 * ds:
         return None
-    s = np.arange(s_start_mm, s_end_mm + 0.5 * step_mm, step_mm)
+    s = np.arange(s_start_mm, s_end_mm + 0.5 * ds, ds)
     widths = np.asarray(half_width(s), dtype=np.float64)
     y_max = float(np.max(widths)) + context_mm
     n_half = int(np.ceil(y_max / step_mm))

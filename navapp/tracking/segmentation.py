@@ -88,7 +88,7 @@ def relative_darkness(
 def valley_darkness(
     strip: np.ndarray,
     offset_px: int,
-    smooth_px: float = 1.0,
+    smooth_px: float | tuple[float, float] = 1.0,
     min_contrast: float = 0.5,
     *,
     with_sides: bool = False,
@@ -97,7 +97,7 @@ def valley_darkness(
 
     ``strip`` (R, C) has the needle running along its rows' axis (see
     :class:`navapp.tracking.roi.StraightBand`: columns are the lateral direction).
-    After a light Gaussian smoothing (``smooth_px``), every sample ``p`` is compared
+    After a light Gaussian smoothing (``smooth_px``, or (columns, rows) sigmas), every sample ``p`` is compared
     with the two samples ``offset_px`` columns to either side::
 
         side = min(I(r, c + k), I(r, c - k))
@@ -118,8 +118,11 @@ def valley_darkness(
     void there could be seen at all), ``smoothed`` the smoothed strip.
     """
     img = np.ascontiguousarray(strip, dtype=np.float32)
-    if smooth_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), smooth_px, borderType=cv2.BORDER_REPLICATE)
+    sx, sy = (smooth_px, smooth_px) if np.isscalar(smooth_px) else smooth_px
+    if sx > 0 or sy > 0:
+        img = cv2.GaussianBlur(
+            img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE
+        )
     lo, hi = np.percentile(img[::3, ::3], [1.0, 99.0])
     span = float(hi - lo)
     if not np.isfinite(span) or span <= 1e-12 * max(abs(float(hi)), 1.0):

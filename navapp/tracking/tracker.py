@@ -44,7 +44,7 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
-from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
+from navapp.tracking.tip import find_void_end, fuse_tip, sample_along, tip_source_for_weight
 
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
@@ -77,7 +77,10 @@ class TrackerConfig:
         units), min_length_mm.
     Tip: end_search_mm (window around the expected tip), void_tip_offset_mm (known
         calibration: the void ends this far past the real tip, 0 if unknown),
-        sigma_end_floor_mm.
+        sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
+        well before the image moves the tip), min_visibility (signal needed beside
+        the needle for its end to be visible).
+    Band sampling: band_step_s_mm (row spacing along the needle).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
     Status: lost_after_missed (consecutive frames without detection before ``lost``).
     """
@@ -85,7 +88,7 @@ class TrackerConfig:
     sigma_entry_mm: float = 3.0
     sigma_direction_deg: float = 5.0
     sigma_radius_fraction: float = 0.15
-    sigma_depth_mm: float = 4.0
+    sigma_depth_mm: float = 2.5
     depth_noise_mm: float = 0.3
     q_entry_mm: float = 0.05
     q_direction_deg: float = 0.05
@@ -117,6 +120,8 @@ class TrackerConfig:
     end_search_mm: float = 8.0
     void_tip_offset_mm: float = 0.0
     sigma_end_floor_mm: float = 0.4
+    band_step_s_mm: float = 0.352
+    end_confirm_mm: float = 1.5
     min_visibility: float = 0.05
     lost_after_missed: int = 40
     extra: dict = field(default_factory=dict, compare=False, repr=False)
@@ -127,9 +132,8 @@ class Detection:
     """One frame's detection before the filter.
 
     ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
-    and ``snr`` the quality figures; ``band``, ``profile`` (R,) (the smoothed intensity along
-    the detection, per band row, NaN where there is no signal), ``visibility`` (R,) (signal beside it, 0..1) and ``level``
-    are kept for the tip search.
+    and ``snr`` the quality figures; ``band``, ``frame``, ``level`` and ``strip_range`` (the band's 1st and 99th intensity
+    percentiles) are kept for the tip search.
     """
 
     shape: ArcShape
@@ -138,9 +142,9 @@ class Detection:
     snr: float
     rms_mm: float
     band: StraightBand
-    profile: np.ndarray
-    visibility: np.ndarray
+    frame: Frame
     level: DarknessLevel
+    strip_range: tuple[float, float]
 
 
 def _same_geometry(a: PlaneGeometry | None, b: PlaneGeometry) -> bool:
@@ -169,6 +173,9 @@ class NeedleTracker:
         self._filter: KalmanFilter | None = None
         self._prior: PlanePrior | None = None
         self._missed = 0
+        self._frames = 0
+        self._end_confirmed = False
+        self._end_pending: list[tuple[int, float]] = []
         self._last_depth: float | None = None
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
 
@@ -228,6 +235,7 @@ class NeedleTracker:
     def step(self, frame: Frame) -> TrackResult:
         """Track the needle in ``frame``; returns this frame's :class:`TrackResult`."""
         t0 = time.perf_counter()
+        self._frames += 1
         depth = self._depth_for(frame.instance)
         prior = self._prior_for(frame.geometry)
         f = self._filter
@@ -342,14 +350,23 @@ class NeedleTracker:
 
         context = c.valley_offset_mm + max(c.null_offsets_mm) + 1.0
         band = straighten_band(
-            geometry, prior.reference, shape, -2.0, s_end, half_width, context, step
+            geometry,
+            prior.reference,
+            shape,
+            -2.0,
+            s_end,
+            half_width,
+            context,
+            step,
+            c.band_step_s_mm,
         )
         if band is None:
             return None
         strip = band.sample(frame.pixels)
+        floor, top = (float(v) for v in np.percentile(strip[::3, ::3], [1.0, 99.0]))
         k = max(1, round(c.valley_offset_mm / step))
-        response, sides, smoothed = valley_darkness(
-            strip, k, c.smooth_mm / step, c.min_contrast, with_sides=True
+        response = valley_darkness(
+            strip, k, (c.smooth_mm / step, c.smooth_mm / band.step_s), c.min_contrast
         )
         response[~band.inside_frame] = 0.0
         # local background: the band's surroundings, clear of the shifted-edge columns
@@ -382,7 +399,7 @@ class NeedleTracker:
         )
         if fit is None:
             return None
-        return self._quality(fit, band, response, sides, smoothed, level, s_tip)
+        return self._quality(fit, band, response, level, s_tip, frame, (floor, top))
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
         c = self.config
@@ -448,7 +465,7 @@ class NeedleTracker:
         return np.where(ok, v, np.nan)
 
     def _quality(
-        self, fit, band: StraightBand, response, sides, smoothed, level, s_tip
+        self, fit, band: StraightBand, response, level, s_tip, frame, strip_range
     ) -> Detection | None:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
@@ -459,10 +476,6 @@ class NeedleTracker:
         offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
         lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         grid = self._along(band, response, fit.shape, lateral)
-        visibility = self._along(band, sides, fit.shape, [0.0])[:, 0]
-        intensity = self._along(band, smoothed, fit.shape, [0.0])[:, 0]
-        # a void can only be seen to end where there is signal to lose
-        intensity[~(visibility >= c.min_visibility)] = np.nan
         grid = grid[rows]
         prof = grid[:, :3]
         valid = np.isfinite(prof).all(axis=1)
@@ -490,21 +503,45 @@ class NeedleTracker:
         cov = fit.covariance.copy()
         floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
         cov[np.diag_indices(3)] += floor
-        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, intensity, visibility, level)
+        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, frame, level, strip_range)
 
     # ------------------------------------------------------------------- tip
+    def _tip_profile(self, det: Detection, s_expected: float):
+        """Fine intensity profile along the detection around ``s_expected``.
+
+        Returns arc lengths (M,) mm and the intensity (M,) (mean of three samples
+        across the centreline), NaN where both sides 3 mm away lack signal (a void
+        there could not be seen).
+        """
+        c = self.config
+        geometry = det.band.geometry
+        step = min(geometry.pixel_spacing)
+        lo = max(s_expected - c.end_search_mm - 4.0, 0.0)
+        hi = s_expected + c.end_search_mm + 4.0
+        s = np.arange(lo, hi, step)
+        lateral = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
+        grid = sample_along(
+            det.frame.pixels, (0, 0), geometry, det.band.reference, det.shape, s, lateral
+        )
+        centre = grid[:, 1:4].mean(axis=1)
+        side = np.minimum(grid[:, 0], grid[:, 4])
+        floor, top = det.strip_range
+        visibility = (side - floor) / max(top - floor, 1e-12)
+        centre[~(visibility >= c.min_visibility)] = np.nan
+        return s, centre
+
     def _artifact_end(self, det: Detection, s_expected: float):
         """The void's end near ``s_expected`` along the detection; None if unseen."""
         c = self.config
-        prof = det.profile
+        s, prof = self._tip_profile(det, s_expected)
         finite = np.isfinite(prof)
         if finite.sum() < 8:
             return None
-        # intensity noise: spread of successive differences along the shaft
+        # intensity noise: spread of successive differences along the needle
         d = np.diff(prof[finite])
         noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
         return find_void_end(
-            det.band.s,
+            s,
             prof,
             s_expected,
             c.end_search_mm,
@@ -523,6 +560,18 @@ class NeedleTracker:
             return kin_arc, tip_source_for_weight(1.0 - P[_B, _B] / c.sigma_depth_mm**2)
         img_arc = end.arc_mm - c.void_tip_offset_mm
         img_var = end.sigma_mm**2
+        z = img_arc - s_kin
+        # never further from the robot's own depth than its uncertainty allows
+        if z * z > CHI2_999[1] * (c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2):
+            return kin_arc, TipSource.KINEMATICS
+        if not self._end_confirmed:
+            # the first image end must be seen twice, consistently, before it moves the tip
+            self._end_pending = [p for p in self._end_pending if p[0] >= self._frames - 5]
+            agree = [p for p in self._end_pending if abs(p[1] - z) <= c.end_confirm_mm]
+            self._end_pending.append((self._frames, z))
+            if not agree:
+                return kin_arc, tip_source_for_weight(0.0)
+            self._end_confirmed = True
         H = np.array([[0.0, 0.0, 0.0, 1.0]])
         gate = f.gated_update([img_arc - s_kin], [[img_var + c.depth_noise_mm**2]], H, CHI2_999[1])
         if not gate.accepted:
