@@ -267,8 +267,20 @@ def test_send_plan_to_virtual_robot_move_and_emergency(loaded, qtbot, monkeypatc
     monkeypatch.setattr(w, "confirm", lambda title, text: True)
     w.robot_tab.phase_buttons["MOVE_TO_TARGET"].click()
     spin_until(qtbot, lambda: w.session.robot_phase == "MOVE_TO_TARGET")
-    spin_until(qtbot, lambda: robot.snapshot().moving)
-    spin_until(qtbot, lambda: w.session.robot_position_lps is not None)
+    # The guide moves at the robot's speeds; positions stream into the session and the 3D model.
+    spin_until(qtbot, lambda: robot.snapshot().in_targeting_position, timeout_ms=20000)
+    spin_until(qtbot, lambda: not robot.snapshot().moving)
+    qtbot.wait(400)  # a few position polls (5 Hz)
+    pose = w.session.robot_position_lps
+    np.testing.assert_allclose(pose[:3, 2], w.session.plan.direction_lps, atol=1e-3)
+    assert w.scene.robot.visible
+    assert "mm" in w.robot_tab.distance_label.text()
+
+    # Simulated insertion (Simulated tab): the needle advances and is drawn in the views.
+    w.simulated_tab.insert_button.click()
+    spin_until(qtbot, lambda: (w._insertion_depth_mm or 0.0) > 2.0, timeout_ms=10000)
+    assert w.scene.needle.visible
+    assert "mm" in w.robot_tab.depth_label.text()
 
     # EMERGENCY from another tab: the robot halts at once and the phase changes.
     w.tabs.setCurrentIndex(0)
@@ -277,11 +289,38 @@ def test_send_plan_to_virtual_robot_move_and_emergency(loaded, qtbot, monkeypatc
     spin_until(qtbot, lambda: w.session.robot_phase == "EMERGENCY")
     snap = robot.snapshot()
     assert snap.phase.value == "EMERGENCY" and not snap.moving and not snap.motors_enabled
+    depth = robot.needle().depth_mm
+    qtbot.wait(300)
+    assert robot.needle().depth_mm == depth, "the needle stopped"
     assert "EMERGENCY" in w.status_robot.text()
     kinds = [(e.kind, e.text) for e in w.session.log]
     assert any(k == "ack" and "EMERGENCY accepted" in t for k, t in kinds)
     # The log table shows commands and acknowledgements.
     assert w.robot_tab.log_table.rowCount() >= 8
+
+
+def test_manual_target_from_the_robot_tab(loaded, qtbot):
+    w = loaded
+    centre = lps_to_ras(w.session.volume.center_lps)
+    w.session.set_plan(Plan.from_ras(centre, centre + np.array([0.0, 0.0, -50.0])))
+    robot = robot_setup(w, qtbot)
+    w.robot_tab.manual_from_plan.click()
+    np.testing.assert_allclose(w.robot_tab.manual_editor.ras(), centre, atol=0.06)
+    w.robot_tab.manual_editor.axes[0].spin.setValue(float(centre[0] + 4.0))
+    w.robot_tab.manual_send.click()
+    spin_until(
+        qtbot,
+        lambda: (
+            "manual" in w.robot_tab.manual_verdict.text()
+            or "Refused" in w.robot_tab.manual_verdict.text()
+        ),
+    )
+    assert "Reachable" in w.robot_tab.manual_verdict.text()
+    tgt = [m for m in robot.received() if m.device_name.startswith("TGT_")][-1]
+    np.testing.assert_allclose(
+        lps_to_ras(tgt.matrix_lps[:3, 3]), centre + np.array([4.0, 0.0, 0.0]), atol=0.06
+    )
+    assert w.session.robot_verdict is None  # the plan's verdict is not the manual target's
 
 
 def test_unreachable_target_is_refused_with_the_reason(loaded, qtbot):

@@ -229,8 +229,12 @@ class RobotController:
         self._emergency_threads.append(thread)
         thread.start()
 
-    def send_target(self, pose_lps: np.ndarray, enter_targeting: bool) -> None:
-        """TARGETING (when asked and not in it yet), then TGT_; the verdict goes to the session."""
+    def send_target(self, pose_lps: np.ndarray, for_plan: bool = True, on_verdict=None) -> None:
+        """PLANNING and TARGETING when not there yet (phases that move nothing), then TGT_.
+
+        With ``for_plan`` the verdict belongs to the session's plan (Navigation tab,
+        warnings); otherwise (a manual target) it goes to ``on_verdict`` only.
+        """
         if not self._require_link("Send to controller"):
             return
         link = self.link
@@ -238,8 +242,7 @@ class RobotController:
         plan = self.session.plan
 
         def job():
-            # Phases that move nothing: PLANNING (unless already there), then TARGETING.
-            if enter_targeting and link.phase.value != "TARGETING":
+            if link.phase.value != "TARGETING":
                 if link.phase.value != "PLANNING":
                     planning = link.planning()
                     if not planning.accepted:
@@ -260,8 +263,6 @@ class RobotController:
                     + (" Calibrate it first (Robot Controller tab)." if outcome.code == 13 else ""),
                 )
                 return
-            if self.session.plan != plan and enter_targeting:
-                return  # the plan changed while the robot was answering
             from navapp.planning import RobotVerdict
 
             if outcome.timed_out:
@@ -272,7 +273,10 @@ class RobotController:
                 reason="" if outcome.accepted else (outcome.message or f"code {outcome.code}"),
                 reachable_pose_lps=outcome.pose_lps,
             )
-            self.session.set_robot_verdict(verdict)
+            if on_verdict is not None:
+                on_verdict(verdict)
+            if for_plan and self.session.plan == plan:  # not if the plan changed meanwhile
+                self.session.set_robot_verdict(verdict)
 
         self._jobs().submit(job, done)
 

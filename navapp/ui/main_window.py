@@ -56,7 +56,7 @@ from navapp.geometry import (
 )
 from navapp.planning import load_plan, save_plan
 from navapp.scene import SLICE_VIEW_NAMES, Scene
-from navapp.session import Session
+from navapp.session import LinkState, Session
 from navapp.ui.panels import MainTab, NavigationTab, RobotTab, SimulatedTab
 from navapp.ui.views import ViewPane, offscreen_platform
 from navapp.ui.workers import TaskThread
@@ -339,6 +339,8 @@ class MainWindow(QMainWindow):
             self._update_plan_actors()
             self.render_all()
         elif field in ("robot_link", "robot_phase"):
+            if field == "robot_link":
+                self._show_connecting()
             link = s.robot_link
             colour = {"connected": "#1b8a3a", "error": "#c0392b"}.get(link.state.value, "#6b6b6b")
             phase = s.robot_phase
@@ -348,6 +350,7 @@ class MainWindow(QMainWindow):
                 f" | phase <b><span style='color:{phase_colour}'>{phase}</span></b>"
             )
         elif field == "scanner_link":
+            self._show_connecting()
             self.show_scanner_frames(self.links.scanner.frames_received)
         elif field == "robot_position_lps":
             self._update_robot_actor()
@@ -519,7 +522,7 @@ class MainWindow(QMainWindow):
         elif key == "needle":
             self._update_needle_actor()
         elif key == "frame":
-            if scene.frame.props() and self.session.tracking:
+            if self.links.scanner.frames_received or self.session.tracking:
                 scene.frame.set_visible(visible)
         self.render_all()
 
@@ -681,6 +684,7 @@ class MainWindow(QMainWindow):
         task = TaskThread(load, name=f"load {name}")
         self._current_load = task
         self._tasks.add(task)
+        self.progress.setRange(0, 1000)
         self.progress.setValue(0)
         self.progress.setFormat(f"loading {name} %p%")
         self.progress.setVisible(True)
@@ -693,6 +697,7 @@ class MainWindow(QMainWindow):
                 self._current_load = None
                 self.progress.setVisible(False)
                 self.cancel_button.setVisible(False)
+                self._show_connecting()
 
         def succeeded(volume):
             done()
@@ -735,8 +740,34 @@ class MainWindow(QMainWindow):
             self.statusBar().showMessage(text)
 
     def cancel_loading(self) -> None:
+        """The status bar's Cancel: stops a load, or a connection still being made."""
         if self._current_load is not None:
             self._current_load.cancel()
+            return
+        if self.session.robot_link.state is LinkState.CONNECTING:
+            self.disconnect_robot()
+        if self.session.scanner_link.state is LinkState.CONNECTING:
+            self.disconnect_scanner()
+
+    def _show_connecting(self) -> None:
+        """While a link is being made (and nothing loads), a busy bar with Cancel."""
+        if self._current_load is not None:
+            return
+        connecting = [
+            name
+            for name, status in (
+                ("robot", self.session.robot_link),
+                ("scanner", self.session.scanner_link),
+            )
+            if status.state is LinkState.CONNECTING
+        ]
+        self.progress.setVisible(bool(connecting))
+        self.cancel_button.setVisible(bool(connecting))
+        if connecting:
+            self.progress.setRange(0, 0)  # busy indicator
+            self.progress.setFormat(f"connecting {' and '.join(connecting)}")
+        else:
+            self.progress.setRange(0, 1000)
 
     def unload_volume(self) -> None:
         self.session.set_volume(None)
@@ -826,7 +857,7 @@ class MainWindow(QMainWindow):
                 "Send to controller", "Place a target and a distinct entry point first."
             )
             return
-        self.links.robot.send_target(plan.target_transform_lps(), enter_targeting=True)
+        self.links.robot.send_target(plan.target_transform_lps(), for_plan=True)
 
     def send_manual_target(self, ras) -> None:
         """Robot tab: a manually typed target, oriented like the plan (or along the insertion axis)."""
@@ -840,7 +871,9 @@ class MainWindow(QMainWindow):
         pose = np.eye(4)
         pose[:3, :3] = rotation
         pose[:3, 3] = ras_to_lps(np.asarray(ras, float))
-        self.links.robot.send_target(pose, enter_targeting=False)
+        self.links.robot.send_target(
+            pose, for_plan=False, on_verdict=self.robot_tab.show_manual_verdict
+        )
 
     def send_calibration_ras(self, matrix_ras) -> None:
         m = np.asarray(matrix_ras, dtype=np.float64)

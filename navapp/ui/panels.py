@@ -400,6 +400,9 @@ class RobotTab(QWidget):
         row.addWidget(self.manual_from_plan)
         row.addWidget(self.manual_send)
         mb.addLayout(row)
+        self.manual_verdict = QLabel("")
+        self.manual_verdict.setWordWrap(True)
+        mb.addWidget(self.manual_verdict)
         layout.addWidget(manual_box)
 
         cal_box = QGroupBox("Calibration (robot to scanner, RAS)")
@@ -464,6 +467,16 @@ class RobotTab(QWidget):
             self.window.show_error("Calibration", f"Calibration matrix: {exc}")
             return
         self.window.send_calibration_ras(matrix)
+
+    def show_manual_verdict(self, verdict) -> None:
+        if verdict.reachable:
+            self.manual_verdict.setText(
+                "<span style='color:#1b8a3a'><b>Reachable</b></span> (manual target)"
+            )
+        else:
+            self.manual_verdict.setText(
+                f"<span style='color:#c0392b'><b>Refused</b></span>: {verdict.reason or 'not reachable'}"
+            )
 
     def set_depth(self, depth_mm: float | None) -> None:
         self.depth_label.setText("-" if depth_mm is None else f"{depth_mm:.1f} mm")
