@@ -393,3 +393,73 @@ def test_simulated_scanner_streams_frames_into_the_3d_view(loaded, qtbot):
     w.simulated_tab.scanner_button.click()  # stop it: the link goes down with it
     assert w.links.simulators.scanner is None
     assert w.session.scanner_link.state.value == "disconnected"
+
+
+def test_connecting_to_nothing_reports_an_error_and_cancel_works(window, qtbot):
+    import socket
+
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    window.links.robot.CONNECT_TIMEOUT_S = 0.5
+    window.connect_robot("127.0.0.1", port)
+    assert window.session.robot_link.state.value == "connecting"
+    assert window.progress.isVisible() and window.cancel_button.isVisible()
+    qtbot.waitUntil(lambda: window.session.robot_link.state.value == "error", timeout=10000)
+    assert f"127.0.0.1:{port}" in window.last_error
+    assert not window.progress.isVisible()
+    # A second attempt cancelled from the status bar goes back to disconnected.
+    window.links.robot.CONNECT_TIMEOUT_S = 2.0
+    window.connect_robot("127.0.0.1", port)
+    window.cancel_button.click()
+    assert window.session.robot_link.state.value == "disconnected"
+    assert not window.cancel_button.isVisible()
+    # The UI is free at once; the connect job itself ends within its timeout.
+    qtbot.waitUntil(lambda: not window.links.robot._executor.busy, timeout=6000)
+    assert window.session.robot_link.state.value == "disconnected"
+
+
+def test_visibility_toggles_opacity_and_needle_controls(loaded, qtbot):
+    w = loaded
+    w.session.set_plan(Plan.from_ras([0, 0, 0], [5, 0, -40]))
+    assert w.scene.target.visible
+    item = w.main_tab.objects.item(1)  # "Target"
+    assert item.text() == "Target"
+    item.setCheckState(Qt.CheckState.Unchecked)
+    assert not w.scene.target.visible
+    item.setCheckState(Qt.CheckState.Checked)
+    assert w.scene.target.visible
+    w.main_tab.slice_checks["axial"].setChecked(False)
+    assert not w.scene.views["axial"].image_prop.GetVisibility()
+    w.main_tab.slice_checks["axial"].setChecked(True)
+    assert w.scene.views["axial"].image_prop.GetVisibility()
+    w.simulated_tab.mr_opacity.setValue(30)
+    assert w.scene.views["3d"].image_property.GetOpacity() == pytest.approx(0.3)
+    assert w.simulated_tab.mr_opacity_label.text() == "70 %"
+    # The simulated needle follows the robot's depth, bent and turned by the Simulated tab.
+    pose = np.eye(4)
+    pose[:3, 3] = w.session.entry_lps
+    pose[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ np.diag([1.0, 1.0, 1.0])
+    pose[:3, 2] = w.session.plan.direction_lps
+    pose[:3, :3] = np.linalg.qr(pose[:3, [2, 0, 1]])[0][:, [1, 2, 0]] * [1, 1, 1]
+    w.session.set_robot_position(pose)
+    w.set_insertion_depth(20.0)
+    assert w.scene.needle.visible
+    straight_tip = w.scene.needle.tip.copy()
+    w.simulated_tab.needle_curvature.setValue(0.01)
+    bent_tip = w.scene.needle.tip.copy()
+    assert np.linalg.norm(bent_tip - straight_tip) > 1.0
+    w.simulated_tab.needle_rotation.setValue(180)
+    turned_tip = w.scene.needle.tip.copy()
+    assert np.linalg.norm(turned_tip - bent_tip) > 2.0
+    assert w.simulated_tab.needle_rotation_label.text() == "180°"
+
+
+def test_close_while_loading_stops_the_worker(qtbot, tmp_path, no_thread_leak):
+    win = MainWindow(recent_path=tmp_path / "recent.json")
+    qtbot.addWidget(win)
+    win.show()
+    task = win.load_demo_volume()
+    win.close()
+    assert not task.isRunning()
+    assert win.session.volume is None

@@ -68,6 +68,7 @@ class RobotController:
         self.link: Any = None
         self._executor: SerialExecutor | None = None
         self._removers: list = []
+        self._closers: list[threading.Thread] = []
         self._emergency_threads: list[threading.Thread] = []
 
     # ------------------------------------------------------------ connection
@@ -112,7 +113,16 @@ class RobotController:
                     "Robot link", f"Cannot connect to the robot at {host}:{port}: {reason}"
                 )
 
-        self._jobs().submit(lambda: link.connect(timeout=self.CONNECT_TIMEOUT_S), done)
+        timeout = self.CONNECT_TIMEOUT_S
+
+        def connect() -> bool:
+            ok = link.connect(timeout=timeout)
+            if link is not self.link:  # cancelled meanwhile: make sure it stays closed
+                link.close()
+                return False
+            return ok
+
+        self._jobs().submit(connect, done)
 
     def disconnect(self) -> None:
         link = self.link
@@ -121,7 +131,6 @@ class RobotController:
         self._drop_link()
         status = self.session.robot_link
         self.session.set_robot_link(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
-        self._jobs().submit(link.close)
 
     def _drop_link(self) -> None:
         for remove in self._removers:
@@ -129,7 +138,11 @@ class RobotController:
         self._removers = []
         link, self.link = self.link, None
         if link is not None:
-            self._jobs().submit(link.close)
+            # Closed from its own thread, so that a connect still waiting gives up at once.
+            self._closers = [t for t in self._closers if t.is_alive()]
+            closer = threading.Thread(target=link.close, name="link-close", daemon=True)
+            closer.start()
+            self._closers.append(closer)
 
     # ------------------------------------------------------------ link events (GUI thread)
     def _on_phase(self, value) -> None:
@@ -322,9 +335,10 @@ class RobotController:
             remove()
         self._removers = []
         self.link = None
-        for thread in self._emergency_threads:
+        for thread in self._emergency_threads + self._closers:
             thread.join(timeout_s)
         self._emergency_threads = []
+        self._closers = []
         if self._executor is not None:
             self._executor.shutdown(timeout_s)
             self._executor = None
@@ -346,6 +360,7 @@ class ScannerController:
         self.frames_received = 0
         self._executor: SerialExecutor | None = None
         self._removers: list = []
+        self._closers: list[threading.Thread] = []
 
     def _jobs(self) -> SerialExecutor:
         if self._executor is None:
@@ -372,8 +387,14 @@ class ScannerController:
             link.add_state_listener(lambda state: post(self._on_state, (link, state))),
         ]
 
+        timeout = self.CONNECT_TIMEOUT_S
+
         def connect_and_start():
-            if not link.connect(timeout=self.CONNECT_TIMEOUT_S):
+            ok = link.connect(timeout=timeout)
+            if link is not self.link:  # cancelled meanwhile: make sure it stays closed
+                link.close()
+                return False
+            if not ok:
                 return False
             link.start_up()
             return True
@@ -406,7 +427,11 @@ class ScannerController:
         self._removers = []
         link, self.link = self.link, None
         if link is not None:
-            self._jobs().submit(link.close)
+            # Closed from its own thread, so that a connect still waiting gives up at once.
+            self._closers = [t for t in self._closers if t.is_alive()]
+            closer = threading.Thread(target=link.close, name="link-close", daemon=True)
+            closer.start()
+            self._closers.append(closer)
 
     def _require_link(self, what: str) -> bool:
         if not self.connected:
@@ -500,6 +525,9 @@ class ScannerController:
             remove()
         self._removers = []
         self.link = None
+        for thread in self._closers:
+            thread.join(timeout_s)
+        self._closers = []
         if self._executor is not None:
             self._executor.shutdown(timeout_s)
             self._executor = None
