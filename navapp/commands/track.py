@@ -1,0 +1,54 @@
+"""``navapp track SEQ --out results.csv``: run the needle tracker over a sequence folder."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from navapp.errors import InputError
+
+__all__ = ["register", "run_track"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "track",
+        help="track the needle in a sequence folder and write results.csv",
+        description=(
+            "Run navapp's needle tracker (kinematic prior, ROI, adaptive segmentation, "
+            "bounded Hough, tip by insertion depth fused with the image, gated Kalman "
+            "filter) over every frame of a navapp-sequence/1 folder, in InstanceNumber "
+            "order, and write one results.csv row per frame."
+        ),
+    )
+    p.add_argument("sequence", metavar="SEQ", help="sequence folder (frames/, kinematics.json)")
+    p.add_argument(
+        "--out", required=True, metavar="CSV", help="results file to write (results.csv)"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=run_track)
+
+
+def run_track(args) -> int:
+    from navapp.sequence import TrackingSequence, write_results
+    from navapp.tracking.tracker import track_sequence
+
+    out = Path(args.out)
+    if out.exists() and out.is_dir():
+        raise InputError(f"{out}: is a folder; --out names the results.csv file to write")
+    sequence = TrackingSequence.open(args.sequence)
+    results = track_sequence(sequence)
+    write_results(out, [r.to_row() for r in results])
+    if not args.quiet:
+        counts: dict[str, int] = {}
+        for r in results:
+            counts[r.status.value] = counts.get(r.status.value, 0) + 1
+        times = sorted(r.time_ms for r in results)
+        median = times[len(times) // 2] if times else 0.0
+        summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        print(
+            f"tracked {len(results)} frames of {sequence.folder} ({summary}); "
+            f"median {median:.2f} ms per frame; wrote {out}",
+            file=sys.stdout,
+        )
+    return 0

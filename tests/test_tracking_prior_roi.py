@@ -1,0 +1,115 @@
+"""Kinematic prior projection (oblique planes) and the straightened ROI band."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tracking_frames import NeedleSpec, kinematics_for, oblique_geometry
+
+from navapp.geometry import PlaneGeometry, normalize
+from navapp.tracking.curve import ArcShape, Reference
+from navapp.tracking.prior import needle_points_lps, project_kinematics
+from navapp.tracking.roi import band_half_width, straighten_band
+
+
+def test_straight_needle_in_an_oblique_plane_projects_onto_itself():
+    g = oblique_geometry(tilt_deg=35.0)
+    spec = NeedleSpec(entry=(40.0, 50.0), angle=math.radians(35.0))
+    kin = kinematics_for(g, spec, [30.0, 40.0])
+    prior = project_kinematics(kin, g)
+    entry_px = g.plane_to_pixel(prior.reference.point)[0]
+    assert np.allclose(entry_px, spec.entry, atol=1e-9)
+    assert math.atan2(prior.reference.tangent[1], prior.reference.tangent[0]) == pytest.approx(
+        spec.angle, abs=1e-9
+    )
+    assert prior.kappa == 0.0 and prior.in_plane_fraction == pytest.approx(1.0)
+    assert prior.arc_length(40.0) == pytest.approx(40.0, abs=1e-9)
+    tip_px = g.plane_to_pixel(prior.tip_uv(40.0))[0]
+    assert np.allclose(tip_px, spec.point(40.0 / 0.5), atol=1e-6)
+
+
+def test_curved_needle_projects_to_its_signed_curvature():
+    g = oblique_geometry(tilt_deg=20.0)
+    spec = NeedleSpec(radius_px=400.0)
+    kin = kinematics_for(g, spec, [20.0, 60.0])
+    prior = project_kinematics(kin, g)
+    assert prior.kappa == pytest.approx(1.0 / (400.0 * 0.5), rel=1e-6)
+    tip = needle_points_lps(kin, [60.0])[0]
+    tip_px, off = g.patient_to_pixel(tip)
+    assert abs(off[0]) < 1e-9
+    assert np.allclose(g.plane_to_pixel(prior.tip_uv(60.0))[0], tip_px[0], atol=1e-6)
+    assert np.allclose(tip_px[0], spec.point(120.0), atol=1e-6)
+    # the same needle bending the other way has the opposite in-plane curvature
+    from dataclasses import replace
+
+    mirrored = replace(
+        kin, curvature=replace(kin.curvature, bend_direction=-kin.curvature.bend_direction)
+    )
+    assert project_kinematics(mirrored, g).kappa == pytest.approx(-prior.kappa, rel=1e-6)
+
+
+def test_needle_tilted_out_of_the_plane_is_foreshortened_and_crossing_is_flagged():
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 200, 200)
+    tilt = math.radians(25.0)
+    from navapp.sequence import KinematicFrame, Kinematics
+
+    kin = Kinematics(
+        np.array([10.0, 10.0, 0.0]),
+        np.array([math.cos(tilt), 0.0, math.sin(tilt)]),
+        1.2,
+        None,
+        (KinematicFrame(1, 40.0),),
+    )
+    prior = project_kinematics(kin, g)
+    assert prior.in_plane_fraction == pytest.approx(math.cos(tilt))
+    assert prior.arc_length(40.0) == pytest.approx(40.0 * math.cos(tilt), rel=1e-9)
+    assert prior.offplane(40.0) == pytest.approx(40.0 * math.sin(tilt), rel=1e-9)
+    assert prior.visible_in_plane
+    crossing = Kinematics(kin.entry_point, normalize([0.1, 0.0, 1.0]), 1.2, None, kin.frames)
+    assert not project_kinematics(crossing, g).visible_in_plane
+
+
+def test_band_grows_with_depth_and_is_capped():
+    s = np.array([0.0, 10.0, 40.0, 200.0])
+    w = band_half_width(s, 2.0, 1.0, math.radians(5.0), 0.0, 3.0, 15.0)
+    assert w[0] == pytest.approx(2.0 + 3.0)
+    assert np.all(np.diff(w) >= 0) and w[-1] == 15.0
+
+
+def test_straightened_band_follows_the_expected_curve():
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 160, 200)
+    ref = Reference(np.array([10.0, 20.0]), normalize([0.8, 0.6])[:2])
+    shape = ArcShape(0.0, 0.0, 1.0 / 120.0)
+    # an image whose value is the lateral distance (mm) from the curve
+    rows, cols = np.mgrid[0:160, 0:200].astype(np.float64)
+    uv = np.column_stack([cols.ravel() * 0.5, rows.ravel() * 0.5])
+    _s_img, lat = shape.coordinates_local(ref.to_local(uv))
+    image = lat.reshape(160, 200).astype(np.float32)
+
+    band = straighten_band(g, ref, shape, 0.0, 50.0, lambda s: np.full(np.shape(s), 3.0), 2.0, 0.5)
+    strip = band.sample(image)
+    assert strip.shape == (len(band.s), len(band.y))
+    inside = band.inside_frame
+    # every column samples its own lateral offset (bilinear, so to about 1e-3 mm)
+    err = np.abs(strip - band.y[None, :])[inside]
+    assert float(np.max(err)) < 0.02
+    assert band.band_mask().sum() < inside.sum()
+    # lateral_of: where another curve crosses each row's normal, against the exact answer
+    other = ArcShape(1.5, math.radians(2.0), 1.0 / 100.0)
+    pts = other.points_local(np.linspace(-5.0, 60.0, 2000))
+    s_o, lat_o = shape.coordinates_local(pts)
+    exact = np.interp(band.s, s_o, lat_o)
+    assert np.allclose(band.lateral_of(other), exact, atol=0.01)
+    # to_local of the band's centre column is the curve itself
+    mid = (len(band.y) - 1) / 2
+    local = band.to_local(np.arange(len(band.s)), np.full(len(band.s), mid))
+    assert np.allclose(local, shape.points_local(band.s), atol=1e-9)
+
+
+def test_band_outside_the_frame_is_none():
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 50, 50)
+    ref = Reference(np.array([500.0, 500.0]), np.array([1.0, 0.0]))
+    band = straighten_band(g, ref, ArcShape(0, 0, 0), 0.0, 20.0, lambda s: s * 0 + 2.0, 1.0, 0.5)
+    assert band is None
