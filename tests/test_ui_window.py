@@ -437,15 +437,15 @@ def test_visibility_toggles_opacity_and_needle_controls(loaded, qtbot):
     assert w.scene.views["3d"].image_property.GetOpacity() == pytest.approx(0.3)
     assert w.simulated_tab.mr_opacity_label.text() == "70 %"
     # The simulated needle follows the robot's depth, bent and turned by the Simulated tab.
-    pose = np.eye(4)
-    pose[:3, 3] = w.session.entry_lps
-    pose[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ np.diag([1.0, 1.0, 1.0])
-    pose[:3, 2] = w.session.plan.direction_lps
-    pose[:3, :3] = np.linalg.qr(pose[:3, [2, 0, 1]])[0][:, [1, 2, 0]] * [1, 1, 1]
-    w.session.set_robot_position(pose)
+    from navapp.geometry import make_rigid, orthonormal_frame
+
+    direction = w.session.plan.direction_lps
+    tip = w.session.entry_lps + 20.0 * direction  # the robot reports the tip, 20 mm in
+    w.session.set_robot_position(make_rigid(orthonormal_frame(direction), tip))
     w.set_insertion_depth(20.0)
     assert w.scene.needle.visible
     straight_tip = w.scene.needle.tip.copy()
+    np.testing.assert_allclose(straight_tip, lps_to_ras(tip), atol=1e-6)
     w.simulated_tab.needle_curvature.setValue(0.01)
     bent_tip = w.scene.needle.tip.copy()
     assert np.linalg.norm(bent_tip - straight_tip) > 1.0
@@ -463,3 +463,41 @@ def test_close_while_loading_stops_the_worker(qtbot, tmp_path, no_thread_leak):
     win.close()
     assert not task.isRunning()
     assert win.session.volume is None
+
+
+def test_tracking_results_show_the_tracked_tip(loaded):
+    from navapp.tracking.result import TipSource, TrackResult, TrackStatus
+
+    w = loaded
+    tip = np.array([3.0, -4.0, 5.0])
+    result = TrackResult(
+        instance=1,
+        status=TrackStatus.TRACKED,
+        tip_lps=tip,
+        tip_pixel=np.array([10.0, 20.0]),
+        direction_lps=np.array([0.0, 0.0, 1.0]),
+        model=None,
+        detection=None,
+        prediction=None,
+        tip_source=TipSource.FUSED,
+        insertion_depth_mm=30.0,
+        time_ms=5.0,
+    )
+    w.session.add_tracking_result(result)
+    assert w.tracked_tip.visible
+    np.testing.assert_allclose(w.tracked_tip.position, lps_to_ras(tip))
+    lost = TrackResult(
+        instance=2,
+        status=TrackStatus.LOST,
+        tip_lps=None,
+        tip_pixel=None,
+        direction_lps=None,
+        model=None,
+        detection=None,
+        prediction=None,
+        tip_source=TipSource.KINEMATICS,
+        insertion_depth_mm=30.0,
+        time_ms=5.0,
+    )
+    w.session.add_tracking_result(lost)
+    assert not w.tracked_tip.visible

@@ -55,7 +55,7 @@ from navapp.geometry import (
     ras_to_lps,
 )
 from navapp.planning import load_plan, save_plan
-from navapp.scene import SLICE_VIEW_NAMES, Scene
+from navapp.scene import SLICE_VIEW_NAMES, PointMarker, Scene
 from navapp.session import LinkState, Session
 from navapp.ui.panels import MainTab, NavigationTab, RobotTab, SimulatedTab
 from navapp.ui.views import ViewPane, offscreen_platform
@@ -112,6 +112,8 @@ class MainWindow(QMainWindow):
         self.setWindowTitle("navapp - MRI-guided robotic needle navigation")
         self.session = session if session is not None else Session()
         self.scene = Scene(view_size=(300, 300))
+        #: The needle tip found by the real-time tracker (session ``tracking`` results).
+        self.tracked_tip = self.scene.add_actor(PointMarker(color=(1.0, 0.45, 1.0), radius_mm=1.5))
         self.recent_path = Path(recent_path) if recent_path is not None else default_recent_path()
         self.last_error: str | None = None
         self._tasks: set[TaskThread] = set()
@@ -421,14 +423,20 @@ class MainWindow(QMainWindow):
         self.scene.needle.set_visible(self._object_wanted.get("needle", True))
 
     def _update_tracking_actor(self, results) -> None:
-        if not results:
-            return
-        latest = results[-1]
-        frame = getattr(latest, "frame", None)
-        if frame is not None:
-            self.scene.frame.update(frame)
-            self.scene.frame.set_visible(self._object_wanted.get("frame", True))
-            self.panes["3d"].request_render()
+        """The latest tracking result: its tip as a magenta marker (hidden when lost)."""
+        latest = results[-1] if results else None
+        tip = getattr(latest, "tip_lps", None)
+        if tip is None:
+            self.tracked_tip.set_visible(False)
+        else:
+            ras = lps_to_ras(tip)
+            self.tracked_tip.update(ras)
+            self.tracked_tip.set_visible(self._object_wanted.get("needle", True))
+            status = getattr(getattr(latest, "status", None), "value", "")
+            self.statusBar().showMessage(
+                f"tracked tip ({status}): R {ras[0]:.1f} A {ras[1]:.1f} S {ras[2]:.1f} mm", 3000
+            )
+        self.render_all()
 
     def set_insertion_depth(self, depth_mm: float | None) -> None:
         """The robot's reported insertion depth (mm), shown and drawn as the needle."""
