@@ -225,3 +225,27 @@ def test_black_white_and_needle_free_frames_never_crash(tracker, thesis_seq, tmp
         assert r.status in (TrackStatus.PREDICTED, TrackStatus.LOST)
     csv = write_results(tmp_path / "odd.csv", [r.to_row() for r in results])
     assert len(read_results(csv)) == 6
+
+
+@pytest.fixture
+def with_track_command(monkeypatch):
+    """``navapp track`` (navapp.commands.track) in the CLI's module list."""
+    from navapp import cli
+
+    if "navapp.commands.track" not in cli.COMMAND_MODULES:
+        monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "navapp.commands.track"))
+
+
+def test_simulate_then_track_then_evaluate_the_csv(tracker, with_track_command, tmp_path, capsys):
+    seq = tmp_path / "curved"
+    assert main(["simulate", str(seq), "--curved", "--frames", "8"]) == 0
+    csv = tmp_path / "results.csv"
+    assert main(["track", str(seq), "--out", str(csv), "--quiet"]) == 0
+    rows = read_results(csv)
+    assert [r.instance for r in rows] == list(range(1, 9))
+    capsys.readouterr()
+    out_json = tmp_path / "report.json"
+    assert main(["evaluate", str(seq), "--results", str(csv), "--json", str(out_json)]) == 0
+    assert "tip error over" in capsys.readouterr().out
+    report = json.loads(out_json.read_text())
+    assert report["model"] == "arc" and report["tip_frames"] == 8
