@@ -28,8 +28,9 @@ log = logging.getLogger(__name__)
 #: The headless demo gives up waiting for the robot after this long and writes what it has.
 HEADLESS_DEADLINE_S = 40.0
 
-#: Distance (mm) from the demo robot's base plane up to the target along S.
-DEMO_BASE_BELOW_TARGET_MM = 100.0
+#: Distance (mm) from the demo robot's base plane up to the entry point along S: the
+#: guide (20 mm long) then ends about 5 mm before the skin.
+DEMO_BASE_BELOW_ENTRY_MM = 25.0
 
 #: Qt warnings of the offscreen platform about window calls it ignores (noise for users).
 _IGNORED_QT_MESSAGES = ("This plugin does not support",)
@@ -100,13 +101,15 @@ def demo_calibration_ras(plan) -> np.ndarray:
     """The robot-to-scanner registration the demo sends (RAS 4x4).
 
     What a Z-frame registration would report for a robot mounted at the perineum:
-    robot axes aligned with R, A, S (insertion along S) and its base plane
-    :data:`DEMO_BASE_BELOW_TARGET_MM` inferior to the target, so the sample target
-    lies inside its workspace.
+    robot axes aligned with R, A, S (insertion along S), its origin below the target
+    with its base plane :data:`DEMO_BASE_BELOW_ENTRY_MM` inferior to the entry point,
+    so the sample target lies inside its workspace.
     """
     m = np.eye(4)
     if plan is not None:
-        m[:3, 3] = plan.target_ras - np.array([0.0, 0.0, DEMO_BASE_BELOW_TARGET_MM])
+        origin = plan.target_ras.copy()
+        origin[2] = plan.entry_ras[2] - DEMO_BASE_BELOW_ENTRY_MM
+        m[:3, 3] = origin
     return m
 
 

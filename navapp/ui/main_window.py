@@ -187,9 +187,11 @@ class MainWindow(QMainWindow):
         ):
             scroll = QScrollArea()
             scroll.setWidgetResizable(True)
+            scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
             scroll.setWidget(tab)
             self.tabs.addTab(scroll, title)
         side_layout.addWidget(self.tabs, 1)
+        side.setMinimumWidth(450)
 
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(self.view_area)
