@@ -155,3 +155,54 @@ def test_gui_command_is_registered():
     assert args.demo is True and args.out == Path("x")
     args = build_parser().parse_args(["--demo"])
     assert args.demo is True and getattr(args, "func", None) is None
+
+
+def test_headless_screenshot_of_a_nifti_opened_from_the_command_line(tmp_path):
+    import nibabel
+
+    from navapp.scene import read_png
+
+    nifti = Path(nibabel.__file__).parent / "tests" / "data" / "anatomical.nii"
+    shot = tmp_path / "nifti.png"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "navapp",
+            "gui",
+            str(nifti),
+            "--size",
+            "1000",
+            "700",
+            "--screenshot",
+            str(shot),
+        ],
+        env=headless_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    image = read_png(shot)
+    assert image.shape == (700, 1000, 3)
+    assert image[40:300, 10:300].std() > 10  # the axial view shows the brain, not black
+
+
+def test_headless_screenshot_of_a_missing_file_fails_with_the_reason(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "navapp",
+            "gui",
+            str(tmp_path / "nope.nrrd"),
+            "--screenshot",
+            str(tmp_path / "x.png"),
+        ],
+        env=headless_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "nope.nrrd" in proc.stderr

@@ -501,3 +501,19 @@ def test_tracking_results_show_the_tracked_tip(loaded):
     )
     w.session.add_tracking_result(lost)
     assert not w.tracked_tip.visible
+
+
+def test_calibration_from_a_file_into_the_robot_tab(window, tmp_path, monkeypatch):
+    path = tmp_path / "zframe.txt"
+    path.write_text("# Z-frame registration\n1, 0, 0, 5\n0, 1, 0, -3\n0, 0, 1, -80\n")
+    monkeypatch.setattr(window, "ask_open_path", lambda *args: str(path))
+    window.robot_tab.calibration_load.click()
+    np.testing.assert_allclose(window.robot_tab.calibration.matrix()[:3, 3], [5, -3, -80])
+    # A non-rigid matrix is refused before anything is sent.
+    window.robot_tab.calibration.item(0, 0).setText("2")
+    window.send_calibration_ras(window.robot_tab.calibration.matrix())
+    assert "not a rigid transform" in window.last_error
+    assert not window.robot_tab.calibration_send.isEnabled()  # no robot connected
+    window.robot_tab.calibration.item(0, 1).setText("x")
+    with pytest.raises(ValueError, match="row 1, column 2"):
+        window.robot_tab.calibration.matrix()

@@ -322,16 +322,17 @@ def run_gui(
     """
     headless = not display_available()
     if headless:
-        if not demo:
+        if not demo and screenshot is None:
             print(
                 "navapp: no display found (DISPLAY is not set). Run it on a desktop, under "
                 "xvfb-run, or use `navapp --demo` to render the demo to PNG files.",
                 file=sys.stderr,
             )
             return 2
+        what = "the demo" if demo else "the window"
         print(
-            "navapp: no display found: running the demo offscreen (Qt offscreen platform, "
-            "OSMesa) and writing its views to PNG files instead.",
+            f"navapp: no display found: running {what} offscreen (Qt offscreen platform, "
+            "OSMesa) and writing PNG files instead.",
             file=sys.stderr,
         )
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
@@ -397,7 +398,23 @@ def run_gui(
             ),
         )
     if screenshot is not None and not demo:
-        QTimer.singleShot(3000, take_screenshot_and_quit)
+        if volume_path:
+            # Once the volume is in (or the load failed), with a bound in case it hangs.
+            def loaded_or_failed() -> bool:
+                return window.session.volume is not None or window.last_error is not None
+
+            def poll(remaining: int = 600) -> None:
+                if loaded_or_failed() or remaining <= 0:
+                    if window.last_error:
+                        print(f"navapp: {window.last_error}", file=sys.stderr)
+                        exit_code[0] = 2
+                    QTimer.singleShot(300, take_screenshot_and_quit)
+                else:
+                    QTimer.singleShot(50, lambda: poll(remaining - 1))
+
+            QTimer.singleShot(100, poll)
+        else:
+            QTimer.singleShot(1500, take_screenshot_and_quit)
     app.exec()
     window.shutdown()
     return exit_code[0]

@@ -482,10 +482,7 @@ class ScannerController:
         if link is not self.link:
             return
         self.frames_received += 1
-        scene = self.window.scene
-        scene.frame.update(frame)
-        scene.frame.set_visible(self.window._object_wanted.get("frame", True))
-        self.window.panes["3d"].request_render()
+        self.window.show_live_frame(frame)
         self.window.show_scanner_frames(self.frames_received)
 
     def _on_log(self, value) -> None:

@@ -440,6 +440,12 @@ class MainWindow(QMainWindow):
             )
         self.render_all()
 
+    def show_live_frame(self, frame) -> None:
+        """A real-time frame (scanner), drawn at its pose in the 3D view."""
+        self.scene.frame.update(frame)
+        self.scene.frame.set_visible(self._object_wanted.get("frame", True))
+        self.panes["3d"].request_render()
+
     def set_insertion_depth(self, depth_mm: float | None) -> None:
         """The robot's reported insertion depth (mm), shown and drawn as the needle."""
         if depth_mm == self._insertion_depth_mm:
@@ -897,11 +903,9 @@ class MainWindow(QMainWindow):
         self.links.robot.send_calibration(matrix_ras_to_lps(m))
 
     def load_calibration(self, path: str | os.PathLike | None = None) -> bool:
-        """Read a 4x4 (RAS) from a text file (16 numbers) or a Slicer transform .txt/.tfm."""
+        """Read a 4x4 (RAS) into the calibration table (see :func:`read_matrix_file`)."""
         if path is None:
-            path = self.ask_open_path(
-                "Load calibration", "Matrix (*.txt *.tfm *.csv);;All files (*)"
-            )
+            path = self.ask_open_path("Load calibration", "Matrix (*.txt *.csv);;All files (*)")
             if not path:
                 return False
         try:
@@ -1062,32 +1066,25 @@ class MainWindow(QMainWindow):
 
 
 def read_matrix_file(path) -> np.ndarray:
-    """A 4x4 matrix from a text file: 16 numbers (or 12: a 3x4 without the last row), or
-    an ITK/Slicer ``.tfm`` with ``Parameters:`` (rotation row-major, then translation, LPS)."""
+    """A 4x4 matrix (RAS, robot to scanner) from a text file: 16 numbers, row by row, or 12
+    (the first three rows; the last row is then 0 0 0 1). Commas and semicolons count as
+    spaces; lines starting with ``#`` are comments."""
     src = Path(path)
     try:
         text = src.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{src}: cannot read matrix file: {exc}") from exc
-    if "Parameters:" in text:
-        for line in text.splitlines():
-            if line.startswith("Parameters:"):
-                values = [float(v) for v in line.split(":", 1)[1].split()]
-                if len(values) != 12:
-                    raise InputError(f"{src}: field Parameters needs 12 numbers, got {len(values)}")
-                # ITK stores LPS, parent-from-child inverse convention is not needed here:
-                # the matrix is taken as written (robot to scanner), then converted to RAS.
-                m = np.eye(4)
-                m[:3, :3] = np.array(values[:9]).reshape(3, 3)
-                m[:3, 3] = values[9:]
-                return matrix_lps_to_ras(m)
-        raise InputError(f"{src}: no Parameters line")
+    lines = [line for line in text.splitlines() if not line.lstrip().startswith("#")]
+    words = " ".join(lines).replace(",", " ").replace(";", " ").split()
     try:
-        values = [float(v) for v in text.replace(",", " ").replace(";", " ").split()]
+        values = [float(v) for v in words]
     except ValueError as exc:
         raise InputError(f"{src}: not a list of numbers ({exc})") from exc
     if len(values) == 12:
         values = [*values, 0.0, 0.0, 0.0, 1.0]
     if len(values) != 16:
         raise InputError(f"{src}: a 4x4 matrix needs 16 numbers (or 12), got {len(values)}")
-    return np.array(values).reshape(4, 4)
+    matrix = np.array(values).reshape(4, 4)
+    if not np.all(np.isfinite(matrix)):
+        raise InputError(f"{src}: the matrix has non-finite values")
+    return matrix
