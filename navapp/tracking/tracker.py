@@ -57,8 +57,8 @@ class TrackerConfig:
 
     Kinematic uncertainty (the filter's initial covariance, one standard deviation):
         sigma_entry_mm: lateral error of the robot's entry point in the plane.
-        sigma_direction_deg: error of the insertion direction (the thesis' +-15 degree
-            Hough window is 3 sigma of the default 5).
+        sigma_direction_deg: error of the insertion direction; the Hough searches
+            3 sigma, never more than the thesis' +-15 degrees (hough_max_direction_deg).
         sigma_radius_fraction: relative error of the robot's radius of curvature.
         sigma_depth_mm: error of the robot's tip position along the needle (depth
             bias, entry error along the needle).
@@ -83,10 +83,15 @@ class TrackerConfig:
     Band sampling: band_step_s_mm (row spacing along the needle).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
     Status: lost_after_missed (consecutive frames without detection before ``lost``).
+    Recovery: reinit_after consecutive, mutually consistent detections (or image tip
+        ends) that the gate rejected restart the shape (or the depth offset) from
+        them, with their covariance times reinit_inflation; for the depth offset
+        reinit_end_after rejected ends within reinit_end_window frames that agree and
+        advance with the robot's depth.
     """
 
-    sigma_entry_mm: float = 3.0
-    sigma_direction_deg: float = 5.0
+    sigma_entry_mm: float = 2.0
+    sigma_direction_deg: float = 4.0
     sigma_radius_fraction: float = 0.15
     sigma_depth_mm: float = 2.5
     depth_noise_mm: float = 0.3
@@ -109,7 +114,7 @@ class TrackerConfig:
     max_voters: int = 1200
     fit_band_mm: float = 2.5
     correlation_mm: float = 1.5
-    min_coverage: float = 0.7
+    min_coverage: float = 0.55
     min_snr: float = 8.0
     null_offsets_mm: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0)
     score_quantile: float = 50.0
@@ -122,6 +127,11 @@ class TrackerConfig:
     sigma_end_floor_mm: float = 0.4
     band_step_s_mm: float = 0.352
     end_confirm_mm: float = 1.5
+    reinit_after: int = 3
+    reinit_end_after: int = 6
+    confirm_end_after: int = 4
+    reinit_end_window: int = 8
+    reinit_inflation: float = 4.0
     min_visibility: float = 0.05
     lost_after_missed: int = 40
     extra: dict = field(default_factory=dict, compare=False, repr=False)
@@ -175,7 +185,9 @@ class NeedleTracker:
         self._missed = 0
         self._frames = 0
         self._end_confirmed = False
-        self._end_pending: list[tuple[int, float]] = []
+        self._end_pending: list[tuple[int, float, float, float]] = []
+        self._end_rejected: list[tuple[int, float, float, float]] = []
+        self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
 
@@ -205,7 +217,8 @@ class NeedleTracker:
         prior = project_kinematics(self.kinematics, geometry, max(self._max_depth, 10.0))
         if self._filter is None:
             x0 = np.array([0.0, 0.0, prior.kappa, 0.0])
-            self._filter = KalmanFilter(x0, self._initial_covariance(prior), self._process_noise())
+            self._x0, self._P0 = x0, self._initial_covariance(prior)
+            self._filter = KalmanFilter(x0, self._P0, self._process_noise())
         elif self._prior is not None:
             self._reexpress(self._prior, prior)
         self._prior = prior
@@ -255,8 +268,13 @@ class NeedleTracker:
             n = 3 if self.curved else 2
             H = np.eye(4)[:n]
             z = detection.shape.vector[:n]
-            gate = f.gated_update(z, detection.covariance[:n, :n], H, CHI2_999[n])
+            R = detection.covariance[:n, :n]
+            gate = f.gated_update(z, R, H, CHI2_999[n])
             accepted = gate.accepted
+            if not accepted:
+                accepted = self._maybe_reinitialise(z, R, n)
+            else:
+                self._rejected.clear()
 
         # tip along the (updated) model
         shape = ArcShape.from_vector(f.x[:3])
@@ -316,6 +334,42 @@ class NeedleTracker:
             (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
+
+    def _maybe_reinitialise(self, z: np.ndarray, R: np.ndarray, n: int) -> bool:
+        """Restart the shape from the detections after ``reinit_after`` consistent rejections.
+
+        The gate protects the estimate from one wrong detection; when the estimate
+        itself is wrong (a bad start, a needle that moved), good detections keep being
+        rejected but agree with each other. Returns True when the filter was reset.
+        """
+        c = self.config
+        recent = [r for r in self._rejected if r[0] >= self._frames - 2]
+        if recent:
+            _, z_prev, R_prev = recent[-1]
+            y = z - z_prev
+            consistent = float(y @ np.linalg.solve(R + R_prev, y)) <= CHI2_999[n]
+        else:
+            consistent = False
+        self._rejected = [*recent, (self._frames, z, R)] if consistent else [(self._frames, z, R)]
+        if len(self._rejected) < c.reinit_after:
+            return False
+        # never restart onto something the robot's own kinematics rule out
+        y0 = z - self._x0[:n]
+        if float(y0 @ np.linalg.solve(self._P0[:n, :n] + R, y0)) > CHI2_999[n]:
+            return False
+        f = self._filter
+        x, P = f.x, f.P
+        x[:n] = z
+        P[:n, :] = 0.0
+        P[:, :n] = 0.0
+        P[:n, :n] = R * c.reinit_inflation
+        if n == 2:
+            P[_KAPPA, _KAPPA] = max(f.P[_KAPPA, _KAPPA], 1e-18)
+        f.reset(x, P)
+        self._rejected.clear()
+        self._end_confirmed = False
+        self._end_pending.clear()
+        return True
 
     def _depth_for(self, instance: int) -> float:
         try:
@@ -565,19 +619,52 @@ class NeedleTracker:
         if z * z > CHI2_999[1] * (c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2):
             return kin_arc, TipSource.KINEMATICS
         if not self._end_confirmed:
-            # the first image end must be seen twice, consistently, before it moves the tip
-            self._end_pending = [p for p in self._end_pending if p[0] >= self._frames - 5]
-            agree = [p for p in self._end_pending if abs(p[1] - z) <= c.end_confirm_mm]
-            self._end_pending.append((self._frames, z))
-            if not agree:
-                return kin_arc, tip_source_for_weight(0.0)
+            # the image end moves the tip only once several frames agree on it and it
+            # advances with the robot's depth (a dark structure beyond the tip does not)
+            self._end_pending = [
+                e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
+            ]
+            self._end_pending.append((self._frames, z, end.arc_mm, s_kin))
+            if not _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm):
+                return kin_arc, TipSource.KINEMATICS
+            z = float(np.median([e[1] for e in self._end_pending]))
             self._end_confirmed = True
         H = np.array([[0.0, 0.0, 0.0, 1.0]])
-        gate = f.gated_update([img_arc - s_kin], [[img_var + c.depth_noise_mm**2]], H, CHI2_999[1])
+        r_b = img_var + c.depth_noise_mm**2
+        gate = f.gated_update([z], [[r_b]], H, CHI2_999[1])
         if not gate.accepted:
-            return kin_arc, TipSource.KINEMATICS
+            # consistent rejections: the filtered offset is what is wrong, restart it;
+            # only with ends that advance with the robot's depth (a dark structure
+            # beyond the tip makes a stationary 'end')
+            recent = [e for e in self._end_rejected if e[0] >= self._frames - c.reinit_end_window]
+            recent.append((self._frames, z, end.arc_mm, s_kin))
+            self._end_rejected = recent
+            if not _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm):
+                return kin_arc, TipSource.KINEMATICS
+            x_new, P_new = f.x, f.P
+            x_new[_B] = float(np.median([e[1] for e in recent]))
+            P_new[_B, :] = 0.0
+            P_new[:, _B] = 0.0
+            P_new[_B, _B] = r_b * c.reinit_inflation
+            f.reset(x_new, P_new)
+            self._end_rejected = []
+            return s_kin + x_new[_B], TipSource.IMAGE
+        self._end_rejected = []
         fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
         return fused.arc_mm, fused.source
+
+
+def _agree_and_advance(ends, count: int, tolerance_mm: float) -> bool:
+    """``ends`` (frame, z, end arc, robot arc): enough, agreeing in z, advancing with depth."""
+    if len(ends) < count:
+        return False
+    zs = [e[1] for e in ends]
+    depth_advance = ends[-1][3] - ends[0][3]
+    return (
+        max(zs) - min(zs) <= tolerance_mm
+        and depth_advance > 0
+        and ends[-1][2] - ends[0][2] >= 0.5 * depth_advance
+    )
 
 
 def track_sequence(
