@@ -153,17 +153,16 @@ class OpenCVWholeFrame:
         drho = 20.0 * prior.diameter_px
         best = None
         if lines is not None:
-            for rho, theta in lines[:, 0, :]:
-                th = math.degrees(float(theta))
-                k = round((th - theta0) / 180.0)
-                th -= 180.0 * k
-                r = -float(rho) if k % 2 else float(rho)
-                dth = th - theta0
-                if abs(dth) > 15.0 or abs(r - rho0) > drho:
-                    continue
-                cost = abs(dth) / 15.0 + abs(r - rho0) / drho
-                if best is None or cost < best[0]:
-                    best = (cost, r, th)
+            rho = lines[:, 0, 0].astype(np.float64)
+            theta = np.degrees(lines[:, 0, 1].astype(np.float64))
+            k = np.round((theta - theta0) / 180.0)
+            theta = theta - 180.0 * k
+            rho = np.where(k % 2 != 0, -rho, rho)
+            cost = np.abs(theta - theta0) / 15.0 + np.abs(rho - rho0) / drho
+            cost[(np.abs(theta - theta0) > 15.0) | (np.abs(rho - rho0) > drho)] = np.inf
+            i = int(np.argmin(cost))
+            if np.isfinite(cost[i]):
+                best = (float(cost[i]), float(rho[i]), float(theta[i]))
         tip = tan = None
         if best is not None:
             tip, tan = _tip_on_line(prior, best[1], best[2], depth_px)
