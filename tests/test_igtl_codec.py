@@ -31,7 +31,7 @@ from navapp.igtl.codec import (
     pack_timestamp,
     unpack_timestamp,
 )
-from navapp.igtl.crc import crc64_bytewise
+from navapp.igtl.crc import crc64_bytewise, crc64_numpy
 from navapp.igtl.messages import (
     ImageMessage,
     PointMessage,
@@ -78,14 +78,16 @@ def test_crc_check_value():
 def test_fast_crc_equals_bytewise(size):
     data = np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8).tobytes()
     assert crc64(data) == crc64_bytewise(data)
+    assert crc64_numpy(data) == crc64_bytewise(data)
 
 
 def test_crc_matches_crcmod_across_passes():
     crcmod = pytest.importorskip("crcmod")  # pyigtl's CRC (a C extension)
     reference = crcmod.mkCrcFun(0x142F0E1EBA9EA3693, rev=False, initCrc=0, xorOut=0)
     data = np.random.default_rng(7).integers(0, 256, 3 * 2**20 + 5, dtype=np.uint8).tobytes()
+    assert crc64_numpy(data) == reference(data)
+    assert crc64_numpy(data[: 1_048_576 + 128]) == reference(data[: 1_048_576 + 128])
     assert crc64(data) == reference(data)
-    assert crc64(data[: 1_048_576 + 128]) == reference(data[: 1_048_576 + 128])
 
 
 def test_crc_continues_across_chunks():
@@ -93,6 +95,7 @@ def test_crc_continues_across_chunks():
     whole = crc64(data)
     assert crc64(data[123_457:], crc64(data[:123_457])) == whole
     assert crc64(memoryview(bytearray(data))) == whole
+    assert crc64_numpy(data[123_457:], crc64_numpy(data[:123_457])) == whole
 
 
 # ------------------------------------------------------------ timestamps

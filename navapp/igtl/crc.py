@@ -29,7 +29,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["POLY", "crc64", "crc64_bytewise"]
+__all__ = ["BACKEND", "POLY", "crc64", "crc64_bytewise", "crc64_numpy"]
 
 POLY = 0x42F0E1EBA9EA3693
 _MASK = (1 << 64) - 1
@@ -191,8 +191,8 @@ def _crc_lanes(words: np.ndarray, lanes: int, crc: int) -> int:
     return int(reg[0])
 
 
-def crc64(data, crc: int = 0) -> int:
-    """CRC-64/ECMA-182 of ``data`` (bytes-like), continuing from ``crc`` (0 to start)."""
+def crc64_numpy(data, crc: int = 0) -> int:
+    """CRC-64/ECMA-182 of ``data`` (bytes-like), continuing from ``crc``, numpy lanes only."""
     mv = memoryview(data).cast("B")
     n = len(mv)
     if n < _SMALL:
@@ -205,3 +205,30 @@ def crc64(data, crc: int = 0) -> int:
         part = words[start : start + per_pass]
         crc = _crc_lanes(part, len(part) * 2 // _CHUNK, crc)
     return crc64_bytewise(mv[block:].tobytes(), crc)
+
+
+def _crcmod_function():
+    """crcmod's C implementation when its extension is built (pyigtl depends on crcmod).
+
+    Under CPU contention it stays at about 2 ms per 576x584x2-byte frame where the
+    numpy lanes take 5-6 ms, so it is preferred; crcmod's pure-Python fallback is
+    slower than numpy and is not used.
+    """
+    try:
+        import crcmod
+        from crcmod import _crcfunext  # noqa: F401  (only present when the C extension built)
+    except ImportError:
+        return None
+    return crcmod.mkCrcFun(0x1_0000_0000_0000_0000 | POLY, initCrc=0, rev=False, xorOut=0)
+
+
+_CRCMOD = _crcmod_function()
+#: Which implementation :func:`crc64` uses: ``"crcmod"`` (C extension) or ``"numpy"``.
+BACKEND = "crcmod" if _CRCMOD is not None else "numpy"
+
+
+def crc64(data, crc: int = 0) -> int:
+    """CRC-64/ECMA-182 of ``data`` (bytes-like), continuing from ``crc`` (0 to start)."""
+    if _CRCMOD is not None:
+        return _CRCMOD(memoryview(data).cast("B"), crc)
+    return crc64_numpy(data, crc)
