@@ -88,14 +88,18 @@ def project_prior(kin: Kinematics, g: PlaneGeometry) -> PlanePriorPx:
 
 
 def segment(pixels: np.ndarray, diameter_px: float) -> np.ndarray:
-    """Adaptive needle segmentation shared by the peers: uint8 0/255 mask, same shape."""
-    lo, hi = np.percentile(pixels, (1.0, 99.5))
+    """Adaptive needle segmentation shared by the peers: uint8 0/255 mask, same shape.
+
+    The statistics (percentiles, median, MAD) come from every 4th row and column.
+    """
+    lo, hi = np.percentile(pixels[::4, ::4], (1.0, 99.5))
     img = np.clip((pixels - lo) * (255.0 / max(hi - lo, 1e-6)), 0, 255).astype(np.uint8)
     k = max(15, round(5 * diameter_px) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     bh = cv2.morphologyEx(img, cv2.MORPH_BLACKHAT, kernel)
-    med = float(np.median(bh))
-    mad = float(np.median(np.abs(bh - med))) * 1.4826
+    sample = bh[::4, ::4].astype(np.float32)
+    med = float(np.median(sample))
+    mad = float(np.median(np.abs(sample - med))) * 1.4826
     level = max(med + 4.0 * mad, 8.0)
     return np.where(bh > level, 255, 0).astype(np.uint8)
 
