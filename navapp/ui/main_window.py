@@ -75,7 +75,7 @@ LAYOUTS = {
 
 SHORTCUTS = (
     ("Esc", "EMERGENCY: halt the robot at once"),
-    ("Ctrl+Shift+E", "EMERGENCY (second binding)"),
+    ("Ctrl+Shift+E", "EMERGENCY, also from the app's dialogs"),
     ("T", "place the target under the mouse cursor (slice views)"),
     ("E", "place the entry point under the mouse cursor (slice views)"),
     ("Mouse wheel", "move the slice under the cursor"),
@@ -273,9 +273,13 @@ class MainWindow(QMainWindow):
 
     def _build_shortcuts(self) -> None:
         self.emergency_shortcuts = []
-        for keys in ("Esc", "Ctrl+Shift+E"):
+        # Esc anywhere in the main window; Ctrl+Shift+E even from a dialog of the app.
+        for keys, context in (
+            ("Esc", Qt.ShortcutContext.WindowShortcut),
+            ("Ctrl+Shift+E", Qt.ShortcutContext.ApplicationShortcut),
+        ):
             shortcut = QShortcut(QKeySequence(keys), self)
-            shortcut.setContext(Qt.ShortcutContext.ApplicationShortcut)
+            shortcut.setContext(context)
             shortcut.activated.connect(self.emergency)
             self.emergency_shortcuts.append(shortcut)
         self.target_shortcut = QShortcut(QKeySequence("T"), self)
