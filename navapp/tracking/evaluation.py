@@ -44,6 +44,7 @@ __all__ = [
     "fit_circle",
     "fit_line",
     "format_report",
+    "frame_geometries",
     "model_error",
     "run_tracker",
     "true_models",
@@ -137,8 +138,15 @@ def _header_geometry(path: Path) -> PlaneGeometry:
         raise SequenceError(f"{path}: no image geometry ({exc})") from None
 
 
+def frame_geometries(sequence: TrackingSequence) -> dict[int, PlaneGeometry]:
+    """Each frame's plane geometry from its DICOM header (pixels are not read)."""
+    return {inst: _header_geometry(path) for inst, path in sequence.frame_files}
+
+
 def true_models(
-    sequence: TrackingSequence, plane_tolerance_mm: float = 1.0
+    sequence: TrackingSequence,
+    plane_tolerance_mm: float = 1.0,
+    geometries: dict[int, PlaneGeometry] | None = None,
 ) -> dict[int, NeedleModel | None]:
     """The true needle model per frame instance, fitted through the truth tips in its plane.
 
@@ -151,8 +159,9 @@ def true_models(
     curved = sequence.kinematics.curvature is not None
     cache: dict[tuple, NeedleModel | None] = {}
     out: dict[int, NeedleModel | None] = {}
-    for inst, path in sequence.frame_files:
-        g = _header_geometry(path)
+    geometries = geometries or frame_geometries(sequence)
+    for inst, _ in sequence.frame_files:
+        g = geometries[inst]
         key = (
             tuple(np.round(g.origin, 6)),
             tuple(np.round(g.image_orientation, 8)),
@@ -318,14 +327,16 @@ def evaluate(
     kind = "arc" if curved else "line"
     names = ARC_PARAMS if curved else LINE_PARAMS
     have_models = any(isinstance(r, TrackResult) for r in by_instance.values())
-    models = true_models(sequence) if have_models else {}
+    geometries = frame_geometries(sequence)
+    models = true_models(sequence, geometries=geometries) if have_models else {}
     spacing = None
 
     evaluations = []
-    for inst, path in sequence.frame_files:
+    for inst, _ in sequence.frame_files:
         r = by_instance.get(inst)
         if r is None and skip_missing:
             continue
+        g = geometries[inst]
         tf = truth.get(inst)
         status = "lost" if r is None else str(getattr(r.status, "value", r.status))
         time_ms = float(r.time_ms) if r is not None else float("nan")
@@ -334,7 +345,7 @@ def evaluate(
         tip_err = tip_px = det_tip_px = tip_along = None
         det_tip = getattr(r, "detection_tip_pixel", None) if r is not None else None
         if tf is not None and det_tip is not None:
-            true_px = _header_geometry(path).patient_to_pixel(tf.tip)[0][0]
+            true_px = g.patient_to_pixel(tf.tip)[0][0]
             det_tip_px = (float(det_tip[0] - true_px[0]), float(det_tip[1] - true_px[1]))
         if tf is not None and tip_lps is not None:
             delta = np.asarray(tip_lps, dtype=np.float64) - tf.tip
@@ -342,7 +353,6 @@ def evaluate(
             tip_along = float(delta @ tf.direction)
             tip_pixel = getattr(r, "tip_pixel", None)
             if tip_pixel is not None:
-                g = _header_geometry(path)
                 if spacing is None:
                     spacing = float(np.mean(g.pixel_spacing))
                 true_px = g.patient_to_pixel(tf.tip)[0][0]
@@ -373,7 +383,7 @@ def evaluate(
             )
         )
     if spacing is None:
-        spacing = float(np.mean(_header_geometry(sequence.frame_files[0][1]).pixel_spacing))
+        spacing = float(np.mean(geometries[sequence.frame_files[0][0]].pixel_spacing))
 
     visible_errors = [
         f.tip_error_mm for f in evaluations if f.visible and f.tip_error_mm is not None
