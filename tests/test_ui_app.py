@@ -206,3 +206,19 @@ def test_headless_screenshot_of_a_missing_file_fails_with_the_reason(tmp_path):
     )
     assert proc.returncode == 2
     assert "nope.nrrd" in proc.stderr
+
+
+def test_display_detection(monkeypatch):
+    from navapp.ui.app import display_available
+
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("QT_QPA_PLATFORM", "offscreen")
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert not display_available()
+    monkeypatch.delenv("QT_QPA_PLATFORM")
+    monkeypatch.delenv("DISPLAY")
+    assert not display_available()
+    monkeypatch.setenv("DISPLAY", ":987654")  # no such X server socket
+    assert not display_available()
+    monkeypatch.setenv("DISPLAY", "remotehost:0")
+    assert display_available()

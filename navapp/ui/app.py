@@ -37,11 +37,23 @@ _IGNORED_QT_MESSAGES = ("This plugin does not support",)
 
 
 def display_available() -> bool:
-    """True when Qt can open windows on a screen (X11 / Wayland, not the offscreen platform)."""
+    """True when Qt can open windows on a screen (X11 / Wayland, not the offscreen platform).
+
+    ``DISPLAY=:N`` counts only when the local X server's socket exists, so a stale
+    DISPLAY gives the headless path instead of Qt aborting.
+    """
     if os.environ.get("QT_QPA_PLATFORM", "").startswith("offscreen"):
         return False
     if sys.platform.startswith("linux"):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        if os.environ.get("WAYLAND_DISPLAY"):
+            return True
+        display = os.environ.get("DISPLAY", "")
+        if not display:
+            return False
+        if display.startswith(":"):  # a local X server has a socket (Qt aborts without one)
+            number = display[1:].split(".")[0]
+            return Path(f"/tmp/.X11-unix/X{number}").exists()
+        return True
     return True
 
 
