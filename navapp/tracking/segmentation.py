@@ -92,6 +92,7 @@ def valley_darkness(
     min_contrast: float = 0.5,
     *,
     with_sides: bool = False,
+    value_range: tuple[float, float] | None = None,
 ):
     """Two-sided relative darkness across the columns of a straightened band.
 
@@ -112,6 +113,7 @@ def valley_darkness(
     between relative darkness (0: a fraction of the local signal) and absolute
     darkness (1: a fraction of the strip's range). A flat strip gives zeros; the
     ``offset_px`` outermost columns on each side compare with replicated edges.
+    ``value_range`` (floor, top) may be given instead (e.g. computed once per frame).
 
     With ``with_sides`` returns ``(response, sides, smoothed)``: ``sides`` is
     ``(side - floor) / span`` (R, C), how much signal surrounds each sample (whether a
@@ -123,7 +125,10 @@ def valley_darkness(
         img = cv2.GaussianBlur(
             img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE
         )
-    lo, hi = np.percentile(img[::3, ::3], [1.0, 99.0])
+    if value_range is None:
+        lo, hi = np.percentile(img[::3, ::3], [1.0, 99.0])
+    else:
+        lo, hi = value_range
     span = float(hi - lo)
     if not np.isfinite(span) or span <= 1e-12 * max(abs(float(hi)), 1.0):
         zeros = np.zeros_like(img)

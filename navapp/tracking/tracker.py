@@ -44,7 +44,7 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
-from navapp.tracking.tip import find_void_end, fuse_tip, sample_along, tip_source_for_weight
+from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
 
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
@@ -142,7 +142,7 @@ class Detection:
     """One frame's detection before the filter.
 
     ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
-    and ``snr`` the quality figures; ``band``, ``frame``, ``level`` and ``strip_range`` (the band's 1st and 99th intensity
+    and ``snr`` the quality figures; ``band``, ``strip`` (the band's samples), ``level`` and ``strip_range`` (the band's 1st and 99th intensity
     percentiles) are kept for the tip search.
     """
 
@@ -152,20 +152,19 @@ class Detection:
     snr: float
     rms_mm: float
     band: StraightBand
-    frame: Frame
+    strip: np.ndarray
     level: DarknessLevel
     strip_range: tuple[float, float]
 
 
-def _same_geometry(a: PlaneGeometry | None, b: PlaneGeometry) -> bool:
-    if a is None:
-        return False
+def _geometry_key(g: PlaneGeometry) -> tuple:
+    """An exact, cheap identity of a frame's pixel grid in space."""
     return (
-        a.shape == b.shape
-        and np.allclose(a.origin, b.origin, atol=1e-6)
-        and np.allclose(a.row_direction, b.row_direction, atol=1e-9)
-        and np.allclose(a.column_direction, b.column_direction, atol=1e-9)
-        and np.allclose(a.pixel_spacing, b.pixel_spacing, atol=1e-9)
+        g.origin.tobytes(),
+        g.row_direction.tobytes(),
+        g.column_direction.tobytes(),
+        g.pixel_spacing,
+        g.shape,
     )
 
 
@@ -182,6 +181,7 @@ class NeedleTracker:
         self.curved = kinematics.curvature is not None
         self._filter: KalmanFilter | None = None
         self._prior: PlanePrior | None = None
+        self._prior_key: tuple | None = None
         self._missed = 0
         self._frames = 0
         self._end_confirmed = False
@@ -212,7 +212,9 @@ class NeedleTracker:
         )
 
     def _prior_for(self, geometry: PlaneGeometry) -> PlanePrior:
-        if self._prior is not None and _same_geometry(self._prior.geometry, geometry):
+        if self._prior is not None and (
+            geometry is self._prior.geometry or _geometry_key(geometry) == self._prior_key
+        ):
             return self._prior
         prior = project_kinematics(self.kinematics, geometry, max(self._max_depth, 10.0))
         if self._filter is None:
@@ -222,6 +224,7 @@ class NeedleTracker:
         elif self._prior is not None:
             self._reexpress(self._prior, prior)
         self._prior = prior
+        self._prior_key = _geometry_key(geometry)
         return prior
 
     def _reexpress(self, old: PlanePrior, new: PlanePrior) -> None:
@@ -420,14 +423,18 @@ class NeedleTracker:
         floor, top = (float(v) for v in np.percentile(strip[::3, ::3], [1.0, 99.0]))
         k = max(1, round(c.valley_offset_mm / step))
         response = valley_darkness(
-            strip, k, (c.smooth_mm / step, c.smooth_mm / band.step_s), c.min_contrast
+            strip,
+            k,
+            (c.smooth_mm / step, c.smooth_mm / band.step_s),
+            c.min_contrast,
+            value_range=(floor, top),
         )
         response[~band.inside_frame] = 0.0
         # local background: the band's surroundings, clear of the shifted-edge columns
         ring = ~band.band_mask(c.background_gap_mm) & band.inside_frame
         ring[:, :k] = False
         ring[:, -k:] = False
-        samples = response[::2][ring[::2]]
+        samples = response[::3][ring[::3]]
         if samples.size < 20:
             return None
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
@@ -453,7 +460,7 @@ class NeedleTracker:
         )
         if fit is None:
             return None
-        return self._quality(fit, band, response, level, s_tip, frame, (floor, top))
+        return self._quality(fit, band, response, level, s_tip, strip, (floor, top))
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
         c = self.config
@@ -499,27 +506,33 @@ class NeedleTracker:
         return None if peak is None else peak.shape
 
     @staticmethod
-    def _along(band: StraightBand, response: np.ndarray, shape: ArcShape, offsets) -> np.ndarray:
-        """Response (R, K) along ``shape`` shifted sideways by ``offsets`` (K,) mm, per strip row.
+    def _along(
+        band: StraightBand, values: np.ndarray, shape: ArcShape, offsets, rows=None
+    ) -> np.ndarray:
+        """``values`` (R, C) of the band along ``shape`` shifted sideways by ``offsets`` (K,) mm.
 
-        Linear interpolation across the strip's columns; NaN outside the strip or frame.
+        Returns (R, K) (or only the selected ``rows``): linear interpolation across
+        the band's columns; NaN outside the band or the frame.
         """
         y_fit = band.lateral_of(shape)
+        r = np.arange(values.shape[0])
+        if rows is not None:
+            y_fit, r = y_fit[rows], r[rows]
         pos = (
             y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
         ) / band.step_y
-        n_cols = response.shape[1]
+        n_cols = values.shape[1]
         c0 = np.floor(pos).astype(np.int64)
         ok = (c0 >= 0) & (c0 < n_cols - 1)
         c0c = np.clip(c0, 0, n_cols - 2)
         f = pos - c0
-        r = np.arange(response.shape[0])[:, None]
-        v = response[r, c0c] * (1.0 - f) + response[r, c0c + 1] * f
+        r = r[:, None]
+        v = values[r, c0c] * (1.0 - f) + values[r, c0c + 1] * f
         ok &= band.inside_frame[r, c0c] & band.inside_frame[r, c0c + 1]
         return np.where(ok, v, np.nan)
 
     def _quality(
-        self, fit, band: StraightBand, response, level, s_tip, frame, strip_range
+        self, fit, band: StraightBand, response, level, s_tip, strip, strip_range
     ) -> Detection | None:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
@@ -557,32 +570,30 @@ class NeedleTracker:
         cov = fit.covariance.copy()
         floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
         cov[np.diag_indices(3)] += floor
-        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, frame, level, strip_range)
+        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range)
 
     # ------------------------------------------------------------------- tip
     def _tip_profile(self, det: Detection, s_expected: float):
-        """Fine intensity profile along the detection around ``s_expected``.
+        """Intensity profile along the detection around ``s_expected``, from the band.
 
         Returns arc lengths (M,) mm and the intensity (M,) (mean of three samples
-        across the centreline), NaN where both sides 3 mm away lack signal (a void
-        there could not be seen).
+        across the centreline), NaN where both sides ``valley_offset_mm`` away lack
+        signal (a void there could not be seen).
         """
         c = self.config
-        geometry = det.band.geometry
-        step = min(geometry.pixel_spacing)
-        lo = max(s_expected - c.end_search_mm - 4.0, 0.0)
-        hi = s_expected + c.end_search_mm + 4.0
-        s = np.arange(lo, hi, step)
-        lateral = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
-        grid = sample_along(
-            det.frame.pixels, (0, 0), geometry, det.band.reference, det.shape, s, lateral
+        band = det.band
+        rows = (band.s >= s_expected - c.end_search_mm - 4.0) & (
+            band.s <= s_expected + c.end_search_mm + 4.0
         )
+        step = band.step_y
+        lateral = [-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm]
+        grid = self._along(band, det.strip, det.shape, lateral, rows)
         centre = grid[:, 1:4].mean(axis=1)
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
         centre[~(visibility >= c.min_visibility)] = np.nan
-        return s, centre
+        return band.s[rows], centre
 
     def _artifact_end(self, det: Detection, s_expected: float):
         """The void's end near ``s_expected`` along the detection; None if unseen."""
