@@ -517,3 +517,40 @@ def test_calibration_from_a_file_into_the_robot_tab(window, tmp_path, monkeypatc
     window.robot_tab.calibration.item(0, 1).setText("x")
     with pytest.raises(ValueError, match="row 1, column 2"):
         window.robot_tab.calibration.matrix()
+
+
+def test_dicom_folder_with_two_series_asks_which(window, qtbot, tmp_path, monkeypatch):
+    from navapp.imaging import DicomWriteOptions, write_dicom_series
+
+    folder = tmp_path / "two series"
+    small = make_volume()
+    k, j, i = np.mgrid[0:12, 0:32, 0:32]
+    other = Volume.from_geometry(
+        (100.0 + i + j + k).astype(np.float32), (2.0, 2.0, 3.0), (-32.0, -32.0, -18.0)
+    )
+    write_dicom_series(
+        small,
+        folder,
+        DicomWriteOptions(series_description="T2 AX big", series_number=3, uid_seed="a"),
+    )
+    write_dicom_series(
+        other,
+        folder,
+        DicomWriteOptions(series_description="T1 small", series_number=7, uid_seed="b"),
+    )
+    offered = []
+
+    def choose(title, label, items, default):
+        offered.extend(items)
+        return next(n for n, text in enumerate(items) if "T1 small" in text)
+
+    monkeypatch.setattr(window, "choose_item", choose)
+    window.open_dicom_folder(folder)
+    qtbot.waitUntil(lambda: window.session.volume is not None, timeout=20000)
+    assert len(offered) == 2 and "T2 AX big" in offered[0]  # the default (largest MR) first
+    assert window.session.volume.size_ijk == (32, 32, 12)
+    assert window.session.volume.metadata.series_description == "T1 small"
+    # Reset views brings the slices back to the volume centre.
+    window.set_slice_point_ras([5.0, 5.0, 5.0])
+    window.action_reset_views.trigger()
+    np.testing.assert_allclose(window.session.slice_point_lps, window.session.volume.center_lps)
