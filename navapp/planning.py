@@ -323,6 +323,7 @@ def plan_to_markups(plan: Plan) -> dict:
         "markups": [
             {
                 "type": "Fiducial",
+                "name": "Plan",
                 "coordinateSystem": "LPS",
                 "coordinateUnits": "mm",
                 "locked": False,

@@ -131,6 +131,7 @@ def test_markups_round_trip(tmp_path):
     assert doc["@schema"] == MARKUPS_SCHEMA
     node = doc["markups"][0]
     assert node["type"] == "Fiducial" and node["coordinateSystem"] == "LPS"
+    assert node["coordinateUnits"] == "mm" and node["name"] == "Plan"
     labels = [p["label"] for p in node["controlPoints"]]
     assert labels == ["Target", "Entry"]
     for p in node["controlPoints"]:
