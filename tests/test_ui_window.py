@@ -554,3 +554,48 @@ def test_dicom_folder_with_two_series_asks_which(window, qtbot, tmp_path, monkey
     window.set_slice_point_ras([5.0, 5.0, 5.0])
     window.action_reset_views.trigger()
     np.testing.assert_allclose(window.session.slice_point_lps, window.session.volume.center_lps)
+
+
+def test_end_to_end_on_the_demo_volume(window, qtbot, tmp_path, monkeypatch):
+    """The issue's workflow in one go: File > Open demo volume, clicks, Markups round trip,
+    the plan to the in-process virtual robot, EMERGENCY, unload."""
+    w = window
+    w.action_open_demo.trigger()
+    qtbot.waitUntil(lambda: w.session.volume is not None, timeout=30000)
+    qtbot.wait(20)
+    # Target in the phantom's inclusion (axial plane through its centre), entry 40 mm below.
+    w.session.set_slice_point([0.0, 0.0, 0.0])
+    target_ras = np.array([-8.0, 5.0, 0.0])
+    w.navigation_tab.mode_target.setChecked(True)
+    click_at_ras(qtbot, w, "axial", target_ras)
+    w.show_point_in_slices("target")
+    entry_ras = lps_to_ras(w.session.slice_point_lps) + np.array([-4.0, 0.0, -40.0])
+    w.navigation_tab.mode_entry.setChecked(True)
+    click_at_ras(qtbot, w, "coronal", entry_ras)
+    plan = w.session.plan
+    np.testing.assert_allclose(
+        plan.target_ras, target_ras, atol=w.scene.slice_view("axial").pixel_spacing_mm
+    )
+    np.testing.assert_allclose(
+        plan.entry_ras, entry_ras, atol=w.scene.slice_view("coronal").pixel_spacing_mm
+    )
+    assert plan.length_mm == pytest.approx(np.linalg.norm(target_ras - entry_ras), abs=1.0)
+    assert w.session.plan_warnings() == ()
+    # Markups JSON round trip through the File menu.
+    path = tmp_path / "demo plan.mrk.json"
+    monkeypatch.setattr(w, "ask_save_path", lambda *args: str(path))
+    monkeypatch.setattr(w, "ask_open_path", lambda *args: str(path))
+    w.action_save_plan.trigger()
+    w.session.set_plan(None)
+    w.action_load_plan.trigger()
+    assert w.session.plan == plan
+    # The virtual robot's verdict, then EMERGENCY.
+    robot = robot_setup(w, qtbot)
+    w.navigation_tab.send_button.click()
+    qtbot.waitUntil(lambda: w.session.robot_verdict is not None, timeout=10000)
+    assert w.session.robot_verdict.reachable
+    QTest.keyClick(w, Qt.Key.Key_Escape)
+    qtbot.waitUntil(lambda: w.session.robot_phase == "EMERGENCY", timeout=10000)
+    assert robot.snapshot().phase.value == "EMERGENCY"
+    w.action_unload.trigger()
+    assert w.session.volume is None

@@ -125,6 +125,7 @@ class MatrixTable(QTableWidget):
         self.verticalHeader().setVisible(False)
         self.setMaximumHeight(118)
         self._editable = editable
+        self._digits = 12 if editable else 4
         self.set_matrix(np.eye(4))
         if not editable:
             self.setEditTriggers(QTableWidget.EditTrigger.NoEditTriggers)
@@ -133,7 +134,10 @@ class MatrixTable(QTableWidget):
         m = np.asarray(matrix, dtype=np.float64)
         for r in range(4):
             for c in range(4):
-                item = QTableWidgetItem(f"{m[r, c]:.4g}" if abs(m[r, c]) >= 1e-9 else "0")
+                value = m[r, c]
+                # An editable table is read back when sent: keep full precision there.
+                text = f"{value:.{self._digits}g}" if abs(value) >= 1e-9 else "0"
+                item = QTableWidgetItem(text)
                 item.setTextAlignment(Qt.AlignmentFlag.AlignCenter)
                 self.setItem(r, c, item)
 
