@@ -599,3 +599,12 @@ def test_end_to_end_on_the_demo_volume(window, qtbot, tmp_path, monkeypatch):
     assert robot.snapshot().phase.value == "EMERGENCY"
     w.action_unload.trigger()
     assert w.session.volume is None
+
+
+def test_editing_one_coordinate_keeps_the_others_exact(loaded):
+    w = loaded
+    w.session.set_plan(Plan.from_ras([1.2345, -6.789, 3.14159], [0.0, 0.0, -40.0]))
+    w.navigation_tab.target_editor.axes[2].spin.setValue(5.0)  # S only
+    np.testing.assert_allclose(w.session.plan.target_ras, [1.2345, -6.789, 5.0])
+    w.navigation_tab.entry_editor.axes[0].slider.setValue(-25)  # R slider: -2.5 mm
+    np.testing.assert_allclose(w.session.plan.entry_ras, [-2.5, 0.0, -40.0])

@@ -86,7 +86,11 @@ class AxisControl(QWidget):
 
 
 class PointEditor(QWidget):
-    """A RAS point (mm) as three :class:`AxisControl` rows (R, A, S)."""
+    """A RAS point (mm) as three :class:`AxisControl` rows (R, A, S).
+
+    Editing one row changes only that coordinate: the other two keep the full
+    precision of the point last shown (the spin boxes show 0.1 mm).
+    """
 
     edited = Signal(object)  # np.ndarray (3,) RAS
 
@@ -95,23 +99,27 @@ class PointEditor(QWidget):
         layout = QGridLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.axes = [AxisControl(name) for name in ("R", "A", "S")]
+        self._ras = np.zeros(3)
         for row, axis in enumerate(self.axes):
             layout.addWidget(axis, row, 0)
-            axis.edited.connect(self._emit)
+            axis.edited.connect(lambda value, i=row: self._emit(i, value))
 
     def ras(self) -> np.ndarray:
-        return np.array([a.value() for a in self.axes])
+        """The point shown, full precision (as last set or edited)."""
+        return self._ras.copy()
 
     def set_ras(self, ras) -> None:
-        for axis, value in zip(self.axes, np.asarray(ras, float).reshape(3), strict=True):
+        self._ras = np.array(ras, dtype=np.float64).reshape(3)
+        for axis, value in zip(self.axes, self._ras, strict=True):
             axis.set_value(value)
 
     def set_ranges(self, low_ras, high_ras) -> None:
         for axis, lo, hi in zip(self.axes, low_ras, high_ras, strict=True):
             axis.set_range(lo, hi)
 
-    def _emit(self, _value: float) -> None:
-        self.edited.emit(self.ras())
+    def _emit(self, index: int, value: float) -> None:
+        self._ras[index] = value
+        self.edited.emit(self._ras.copy())
 
 
 class MatrixTable(QTableWidget):
