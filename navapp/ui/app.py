@@ -348,9 +348,13 @@ def run_gui(
             file=sys.stderr,
         )
         os.environ["QT_QPA_PLATFORM"] = "offscreen"
-        from navapp.scene import require_osmesa
+        from navapp.scene import RenderingUnavailable, require_osmesa
 
-        require_osmesa()
+        try:
+            require_osmesa()
+        except RenderingUnavailable as exc:
+            print(f"navapp: {exc}", file=sys.stderr)
+            return 1
     app = application()
     from PySide6.QtCore import QTimer
 

@@ -57,6 +57,7 @@ from navapp.geometry import (
 from navapp.planning import load_plan, save_plan
 from navapp.scene import SLICE_VIEW_NAMES, PointMarker, Scene
 from navapp.session import LinkState, Session
+from navapp.ui.links import LinkControllers
 from navapp.ui.panels import MainTab, NavigationTab, RobotTab, SimulatedTab
 from navapp.ui.views import ViewPane, offscreen_platform
 from navapp.ui.workers import TaskThread
@@ -125,8 +126,6 @@ class MainWindow(QMainWindow):
         self._insertion_depth_mm: float | None = None
         self._closing = False
         self._message_boxes: list[QMessageBox] = []
-
-        from navapp.ui.links import LinkControllers  # the links need the window's session
 
         self.links = LinkControllers(self)
 
