@@ -48,7 +48,7 @@ from navapp.igtl import (  # noqa: E402
     StatusMessage,
     StringMessage,
 )
-from navapp.igtl.crc import crc64  # noqa: E402
+from navapp.igtl.crc import BACKEND, crc64, crc64_numpy  # noqa: E402
 
 ROWS, COLS = 584, 576
 
@@ -342,12 +342,13 @@ def median_trial(trials: list[dict]) -> dict:
 
 
 def crc_speed(repeats: int) -> dict:
+    """Speed of navapp's own numpy CRC (the fallback when crcmod's C extension is absent)."""
     body = frame_pixels().tobytes()
-    crc64(body)
+    crc64_numpy(body)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        crc64(body)
+        crc64_numpy(body)
         times.append(time.perf_counter() - t0)
     med = statistics.median(times)
     return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
@@ -439,7 +440,8 @@ def main(argv: list[str]) -> int:
         f"| CPU of an idle server after its client left | "
         f"{100 * idle['navapp']:.0f} % of a core | {100 * idle['pyigtl']:.0f} % of a core | - | 0 |",
         f"| CRC-64 of one frame (672,768 bytes) | {results['crc64']['median_ms']:.2f} ms, "
-        f"{results['crc64']['mb_per_s']:.0f} MB/s (numpy) | {crcm} (crcmod C extension) | - | - |",
+        f"{results['crc64']['mb_per_s']:.0f} MB/s (navapp numpy lanes; links use {BACKEND}) "
+        f"| {crcm} (crcmod C extension) | - | - |",
     ]
     load = results["machine"]["load_average_at_start"][0]
     lines.append(f"\n(load average {load:.1f} on {os.cpu_count()} CPUs when it started)")
