@@ -93,7 +93,7 @@ class TrackerConfig:
     sigma_entry_mm: float = 2.0
     sigma_direction_deg: float = 4.0
     sigma_radius_fraction: float = 0.15
-    sigma_depth_mm: float = 2.5
+    sigma_depth_mm: float = 2.0
     depth_noise_mm: float = 0.3
     q_entry_mm: float = 0.05
     q_direction_deg: float = 0.05
@@ -128,9 +128,9 @@ class TrackerConfig:
     band_step_s_mm: float = 0.352
     end_confirm_mm: float = 1.5
     reinit_after: int = 3
-    reinit_end_after: int = 6
-    confirm_end_after: int = 4
-    reinit_end_window: int = 8
+    reinit_end_after: int = 8
+    confirm_end_after: int = 6
+    reinit_end_window: int = 12
     reinit_inflation: float = 4.0
     min_visibility: float = 0.05
     lost_after_missed: int = 40
@@ -636,9 +636,10 @@ class NeedleTracker:
                 e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
             ]
             self._end_pending.append((self._frames, z, end.arc_mm, s_kin))
-            if not _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm):
+            group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
+            if group is None or group[-1][0] != self._frames:
                 return kin_arc, TipSource.KINEMATICS
-            z = float(np.median([e[1] for e in self._end_pending]))
+            z = float(np.median([e[1] for e in group]))
             self._end_confirmed = True
         H = np.array([[0.0, 0.0, 0.0, 1.0]])
         r_b = img_var + c.depth_noise_mm**2
@@ -650,8 +651,10 @@ class NeedleTracker:
             recent = [e for e in self._end_rejected if e[0] >= self._frames - c.reinit_end_window]
             recent.append((self._frames, z, end.arc_mm, s_kin))
             self._end_rejected = recent
-            if not _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm):
+            group = _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm)
+            if group is None or group[-1][0] != self._frames:
                 return kin_arc, TipSource.KINEMATICS
+            recent = group
             x_new, P_new = f.x, f.P
             x_new[_B] = float(np.median([e[1] for e in recent]))
             P_new[_B, :] = 0.0
@@ -665,17 +668,34 @@ class NeedleTracker:
         return fused.arc_mm, fused.source
 
 
-def _agree_and_advance(ends, count: int, tolerance_mm: float) -> bool:
-    """``ends`` (frame, z, end arc, robot arc): enough, agreeing in z, advancing with depth."""
+def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
+    """The ends that agree and advance with depth, or None.
+
+    ``ends`` are (frame, z, end arc, robot arc) tuples. Among them, the largest group
+    whose ``z`` (image minus robot arc length) agree within ``tolerance_mm`` must
+    hold ``count`` members and advance: the least-squares slope of its image ends
+    against the robot's arc length is at least 0.6 over at least 1 mm of insertion
+    (a real tip moves with the insertion, a dark structure's edge stays put).
+    """
     if len(ends) < count:
-        return False
-    zs = [e[1] for e in ends]
-    depth_advance = ends[-1][3] - ends[0][3]
-    return (
-        max(zs) - min(zs) <= tolerance_mm
-        and depth_advance > 0
-        and ends[-1][2] - ends[0][2] >= 0.5 * depth_advance
+        return None
+    zs = np.array([e[1] for e in ends])
+    best = max(
+        (
+            [e for e, z in zip(ends, zs, strict=True) if abs(z - z0) <= 0.5 * tolerance_mm]
+            for z0 in zs
+        ),
+        key=len,
     )
+    if len(best) < count:
+        return None
+    arc = np.array([e[2] for e in best])
+    robot = np.array([e[3] for e in best])
+    if float(robot.max() - robot.min()) < 1.0:
+        return None
+    d = robot - robot.mean()
+    slope = float(d @ (arc - arc.mean()) / (d @ d))
+    return best if slope >= 0.6 else None
 
 
 def track_sequence(
