@@ -143,7 +143,8 @@ class Detection:
 
     ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
     and ``snr`` the quality figures; ``band``, ``strip`` (the band's samples), ``level`` and ``strip_range`` (the band's 1st and 99th intensity
-    percentiles) are kept for the tip search.
+    percentiles) and ``lateral`` (R,) (the detection's offset in every band row) are
+    kept for the tip search.
     """
 
     shape: ArcShape
@@ -155,6 +156,7 @@ class Detection:
     strip: np.ndarray
     level: DarknessLevel
     strip_range: tuple[float, float]
+    lateral: np.ndarray
 
 
 def _geometry_key(g: PlaneGeometry) -> tuple:
@@ -507,14 +509,15 @@ class NeedleTracker:
 
     @staticmethod
     def _along(
-        band: StraightBand, values: np.ndarray, shape: ArcShape, offsets, rows=None
+        band: StraightBand, values: np.ndarray, shape: ArcShape | np.ndarray, offsets, rows=None
     ) -> np.ndarray:
         """``values`` (R, C) of the band along ``shape`` shifted sideways by ``offsets`` (K,) mm.
 
+        ``shape`` may also be its precomputed :meth:`StraightBand.lateral_of` (R,).
         Returns (R, K) (or only the selected ``rows``): linear interpolation across
         the band's columns; NaN outside the band or the frame.
         """
-        y_fit = band.lateral_of(shape)
+        y_fit = shape if isinstance(shape, np.ndarray) else band.lateral_of(shape)
         r = np.arange(values.shape[0])
         if rows is not None:
             y_fit, r = y_fit[rows], r[rows]
@@ -542,7 +545,8 @@ class NeedleTracker:
             return None
         offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
         lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
-        grid = self._along(band, response, fit.shape, lateral)
+        y_fit = band.lateral_of(fit.shape)
+        grid = self._along(band, response, y_fit, lateral)
         grid = grid[rows]
         prof = grid[:, :3]
         valid = np.isfinite(prof).all(axis=1)
@@ -570,7 +574,9 @@ class NeedleTracker:
         cov = fit.covariance.copy()
         floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
         cov[np.diag_indices(3)] += floor
-        return Detection(fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range)
+        return Detection(
+            fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit
+        )
 
     # ------------------------------------------------------------------- tip
     def _tip_profile(self, det: Detection, s_expected: float):
@@ -587,7 +593,7 @@ class NeedleTracker:
         )
         step = band.step_y
         lateral = [-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm]
-        grid = self._along(band, det.strip, det.shape, lateral, rows)
+        grid = self._along(band, det.strip, det.lateral, lateral, rows)
         centre = grid[:, 1:4].mean(axis=1)
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
