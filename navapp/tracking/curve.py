@@ -41,9 +41,6 @@ from navapp.tracking.result import NeedleModel
 
 __all__ = ["ArcShape", "Reference", "line_normal_form"]
 
-#: Below this |kappa * length| (rad of turning) an arc is evaluated as a line.
-_STRAIGHT_TURN = 1e-7
-
 
 @dataclass(frozen=True)
 class Reference:
@@ -73,18 +70,18 @@ class Reference:
 
 
 def _sin_over(kappa: float, s: np.ndarray) -> np.ndarray:
-    """sin(kappa s) / kappa, stable at kappa = 0."""
-    if abs(kappa) * float(np.max(np.abs(s), initial=0.0)) < _STRAIGHT_TURN:
+    """sin(kappa s) / kappa, exact at kappa = 0 (no cancellation for any other kappa)."""
+    if kappa == 0.0:
         return s.astype(np.float64)
     return np.sin(kappa * s) / kappa
 
 
 def _one_minus_cos_over(kappa: float, s: np.ndarray) -> np.ndarray:
-    """(1 - cos(kappa s)) / kappa, stable at kappa = 0."""
-    if abs(kappa) * float(np.max(np.abs(s), initial=0.0)) < _STRAIGHT_TURN:
-        return 0.5 * kappa * s * s
-    half = 0.5 * kappa * s
-    return 2.0 * np.sin(half) ** 2 / kappa
+    """(1 - cos(kappa s)) / kappa written as 2 sin^2(kappa s / 2) / kappa, exact at 0."""
+    if kappa == 0.0:
+        return np.zeros_like(s, dtype=np.float64)
+    half = np.sin(0.5 * kappa * s)
+    return 2.0 * half * half / kappa
 
 
 @dataclass(frozen=True)
