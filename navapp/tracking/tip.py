@@ -188,7 +188,7 @@ def find_void_end(
     *,
     inner_mm: tuple[float, float] = (1.0, 3.5),
     min_step: float = 4.0,
-    relative_peak: float = 0.5,
+    relative_peak: float = 0.2,
     sigma_floor_mm: float = 0.25,
 ) -> ArtifactEnd | None:
     """Where the needle's dark void ends along the needle, from the centreline intensity.

@@ -127,6 +127,9 @@ class TrackerConfig:
     sigma_end_floor_mm: float = 0.4
     band_step_s_mm: float = 0.352
     end_confirm_mm: float = 1.5
+    edge_refine: bool = True
+    edge_search_mm: float = 5.0
+    edge_min_contrast: float = 0.1
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
@@ -462,7 +465,75 @@ class NeedleTracker:
         )
         if fit is None:
             return None
+        if c.edge_refine:
+            fit = self._refine_on_edges(fit, band, strip, s_tip) or fit
         return self._quality(fit, band, response, level, s_tip, strip, (floor, top))
+
+    def _refine_on_edges(self, fit, band: StraightBand, strip: np.ndarray, s_tip: float):
+        """Refit on the void's centre taken half-way between its two edges, row by row.
+
+        The valley response leans toward the dimmer side when the tissue on the two
+        sides differs; the void's edges do not: in each band row the profile across
+        the fit is cut at half-way between the void's floor and each side's tissue
+        level, and the midpoint of the two cuts is the centre. Rows without a clear
+        void on both sides are skipped. Returns None when too few rows qualify.
+        """
+        c = self.config
+        step = band.step_y
+        rel = np.arange(-c.edge_search_mm, c.edge_search_mm + 0.5 * step, step)
+        rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
+        y_fit = band.lateral_of(fit.shape)
+        prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
+        if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
+            keep = np.isfinite(prof).all(axis=1)
+            prof = prof[keep]
+            rows_idx = np.nonzero(rows)[0][keep]
+        else:
+            rows_idx = np.nonzero(rows)[0]
+        if prof.shape[0] < 8:
+            return None
+        centre = np.abs(rel) <= 0.6
+        floor = prof[:, centre].min(axis=1)
+        left_lv = np.median(prof[:, rel <= -c.edge_search_mm + 1.5], axis=1)
+        right_lv = np.median(prof[:, rel >= c.edge_search_mm - 1.5], axis=1)
+        contrast = np.minimum(left_lv, right_lv) - floor
+        span = float(np.percentile(prof, 99) - np.percentile(prof, 1))
+        ok = contrast > c.edge_min_contrast * max(span, 1e-12)
+        if ok.sum() < 8:
+            return None
+        prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
+        left_lv, right_lv = left_lv[ok], right_lv[ok]
+        mid = len(rel) // 2
+        cuts = []
+        for side, level in ((-1, 0.5 * (floor + left_lv)), (1, 0.5 * (floor + right_lv))):
+            # walk outward from the centre: first sample at or above the level
+            idx = np.arange(mid, -1, -1) if side < 0 else np.arange(mid, len(rel))
+            seg = prof[:, idx]
+            above = seg >= level[:, None]
+            first = np.argmax(above, axis=1)
+            found = above[np.arange(len(first)), first] & (first > 0)
+            j1 = np.maximum(first, 1)
+            a = seg[np.arange(len(j1)), j1 - 1]
+            b = seg[np.arange(len(j1)), j1]
+            frac = np.clip((level - a) / np.maximum(b - a, 1e-12), 0.0, 1.0)
+            pos = (j1 - 1 + frac) * step * side
+            cuts.append(np.where(found, pos, np.nan))
+        width = cuts[1] - cuts[0]
+        centre_off = 0.5 * (cuts[0] + cuts[1])
+        good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
+        if good.sum() < 8:
+            return None
+        cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
+        local = band.to_local(rows_idx[good].astype(np.float64), cols)
+        weights = np.ones(int(good.sum()))
+        return fit_arc(
+            local,
+            weights,
+            fit.shape,
+            band_mm=c.fit_band_mm,
+            fit_kappa=self.curved,
+            correlation_mm=c.correlation_mm,
+        )
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
         c = self.config
