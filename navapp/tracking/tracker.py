@@ -482,6 +482,7 @@ class NeedleTracker:
         step = band.step_y
         rel = np.arange(-c.edge_search_mm, c.edge_search_mm + 0.5 * step, step)
         rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
+        rows[1::2] = False  # every other row: neighbouring rows are not independent
         y_fit = band.lateral_of(fit.shape)
         prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
         if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
@@ -533,6 +534,7 @@ class NeedleTracker:
             band_mm=c.fit_band_mm,
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
+            iterations=2,
         )
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
