@@ -6,16 +6,16 @@ about 130-160 of 255 (see ``shared/notes/thesis-protocol.md``), and real MR DICO
 12-16 bit with an arbitrary scale. Here the artifact is segmented *relative to its
 surroundings*:
 
-1. response = relative darkness ``(closing(I) - I) / (closing(I) - floor)`` of the
-   lightly smoothed crop, with a square structuring element wider than the artifact
-   (:func:`relative_darkness`): the closing fills dark structures narrower than the
-   element with the surrounding level, so the numerator is the local darkness (a
-   black-hat) and the ratio says which fraction of the local signal is missing. A
-   signal void removes most of it wherever it lies, dim or bright tissue; vessels
-   and texture remove less;
-2. level = a robust statistic of that response in the *local background* (the crop
-   around the ROI band, outside it): the larger of ``median + k * IQR / 1.349`` and
-   a high percentile (:func:`darkness_level`).
+1. response (:func:`valley_darkness`, what the tracker uses): on the straightened
+   ROI band (columns = the lateral direction), the fraction of the signal on *both*
+   sides, ``d`` mm to the left and right, that is missing at each sample. A void or
+   the thesis' blurred line is darker than both sides; an edge, or dark tissue next
+   to the thesis' bright halo, is darker than one side only and scores zero, where a
+   black-hat lights it up. :func:`relative_darkness` (a black-hat divided by the
+   local level, for any image) is kept for comparison;
+2. level = a robust statistic of that response in the *local background* (the band's
+   surroundings, outside it): the larger of ``median + k * IQR / 1.349`` and a high
+   percentile (:func:`darkness_level`).
 
 Both steps are invariant to an affine change of the image values (``a * I + b``,
 ``a > 0``), which the tests check on 8-bit and 12-bit versions of the same frame.

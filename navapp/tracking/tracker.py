@@ -10,15 +10,21 @@ Per frame (:meth:`NeedleTracker.step`):
    (thesis section 3.2); a change of plane re-expresses the state through 3D;
 2. predict (random walk, ``P += Q``);
 3. ROI: a band around the predicted path up to the robot's depth plus a margin,
-   ``3 sigma`` of the predicted path wide (growing with depth), cropped;
-4. segmentation: black-hat inside the crop, robust level from ROI statistics;
-5. bounded Hough on the ROI's segmented pixels (lines: ``(rho, theta)``; arcs:
-   ``(e, phi, kappa)``), then a weighted least-squares refit;
-6. quality: the refit must cover enough of the expected length with a response
-   well above the ROI's background, otherwise there is no detection;
-7. Mahalanobis gate, Kalman update of the shape;
-8. tip: the artifact's end along the model, gated against the filter's ``b`` and
-   fused with the robot's depth (:mod:`navapp.tracking.tip`).
+   ``3 sigma`` of the predicted path wide (growing with depth), *straightened*
+   (:mod:`navapp.tracking.roi`): only pixels near the path are read;
+4. segmentation: two-sided valley darkness across the band, level from the band's
+   surroundings (:mod:`navapp.tracking.segmentation`);
+5. bounded Hough on the band's segmented pixels (lines: ``(rho, theta)``; arcs:
+   ``(e, phi, kappa)``), a weighted least-squares refit, then a refit on the void's
+   edge midpoints row by row (unbiased when the tissue differs on the two sides);
+6. quality: the refit's response must stand out from parallel lines 3-6 mm beside
+   it (a local null distribution) over enough of the expected length, otherwise
+   there is no detection (all-black, all-white, needle-free frames);
+7. Mahalanobis gate, Kalman update of the shape; consistent rejections restart it;
+8. tip: the void's end along the model (a step in the intensity, nearest the
+   expected tip), confirmed over several frames and advancing with the insertion,
+   gated against the filter's ``b`` and fused with the robot's depth
+   (:mod:`navapp.tracking.tip`). The tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
