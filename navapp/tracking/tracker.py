@@ -488,7 +488,10 @@ class NeedleTracker:
         step = band.step_y
         rel = np.arange(-c.edge_search_mm, c.edge_search_mm + 0.5 * step, step)
         rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
-        rows[1::2] = False  # every other row: neighbouring rows are not independent
+        # about one row per millimetre: neighbouring rows are not independent
+        thin = np.zeros_like(rows)
+        thin[:: max(1, round(1.0 / band.step_s))] = True
+        rows &= thin
         y_fit = band.lateral_of(fit.shape)
         prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
         if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
@@ -620,13 +623,13 @@ class NeedleTracker:
         c = self.config
         s_check = max(min(s_tip, float(band.s[-1])), c.min_length_mm)
         rows = (band.s >= 0.0) & (band.s <= s_check)
+        rows[1::2] = False  # every other row is enough for the statistics
         if rows.sum() < 4:
             return None
         offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
         lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         y_fit = band.lateral_of(fit.shape)
-        grid = self._along(band, response, y_fit, lateral)
-        grid = grid[rows]
+        grid = self._along(band, response, y_fit, lateral, rows)
         prof = grid[:, :3]
         valid = np.isfinite(prof).all(axis=1)
         if valid.sum() < 4:
