@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -143,7 +143,6 @@ class TrackerConfig:
     reinit_inflation: float = 4.0
     min_visibility: float = 0.05
     lost_after_missed: int = 40
-    extra: dict = field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclass(frozen=True, eq=False)
