@@ -19,6 +19,7 @@ from navapp.errors import InputError
 #: Modules that contribute sub-commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     "navapp.commands.tracking",
+    "navapp.commands.track",
     "navapp.commands.render",
     "navapp.commands.links",
     "navapp.commands.app",

@@ -405,3 +405,37 @@ def test_connections_beyond_max_clients_are_refused(no_thread_leak):
         for c in clients:
             c.close()
         srv.stop()
+
+
+def test_connect_returns_when_closed_from_another_thread(no_thread_leak):
+    """A GUI's Cancel closes the client; the worker blocked in connect() comes back at once."""
+    with socket.socket() as probe:  # a port with nobody listening
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    client = IgtlClient(port=port, backoff=(0.5, 0.5), stale_after_s=None)
+    outcome = []
+    worker = threading.Thread(target=lambda: outcome.append(client.connect(timeout=60.0)))
+    worker.start()
+    time.sleep(0.2)
+    client.close()
+    worker.join(10.0)
+    assert not worker.is_alive(), "connect() kept waiting after close()"
+    assert outcome == [False]
+
+
+def test_local_disconnect_lets_the_server_read_everything_first(no_thread_leak):
+    """Messages sent before disconnect() are all delivered before any sent after the reconnect."""
+    server = IgtlServer(port=0, stale_after_s=None).start()
+    client = IgtlClient(port=server.port, backoff=(0.05, 0.1), stale_after_s=None)
+    try:
+        assert client.connect(TIMEOUT)
+        for i in range(300):
+            client.send(StringMessage("N", str(i)))
+        client.disconnect()
+        assert client.connect(TIMEOUT)
+        client.send(StringMessage("N", "after"))
+        got = [server.wait_for("N", TIMEOUT) for _ in range(301)]
+        assert [m.text for m in got] == [*map(str, range(300)), "after"]
+    finally:
+        client.close()
+        server.stop()

@@ -379,6 +379,8 @@ class _Connection:
         self.endpoint = endpoint
         self._send_lock = threading.Lock()
         self._closing = threading.Event()
+        self._ended = threading.Event()
+        self._reader_thread: threading.Thread | None = None
         self.alive = True
         sock.setblocking(False)
         with contextlib.suppress(OSError):
@@ -478,6 +480,7 @@ class _Connection:
     def run(self) -> str:
         """Read messages until the connection ends; returns the reason it ended."""
         ep = self.endpoint
+        self._reader_thread = threading.current_thread()
         header_buf = bytearray(HEADER_SIZE)
         header_view = memoryview(header_buf)
         try:
@@ -541,6 +544,26 @@ class _Connection:
             finally:
                 if locked:
                     self._send_lock.release()
+                self._ended.set()
+
+    def close_gracefully(self, timeout: float) -> None:
+        """End the connection without losing what was sent: FIN, then wait for the peer's.
+
+        Sends stop at once; the peer reads everything sent so far, sees the end of
+        the stream and closes, and the reader here then ends on that EOF. So a peer
+        has handled every message of this connection before a new one can start
+        (order holds across a reconnect). Falls back to :meth:`close` after
+        ``timeout`` seconds.
+        """
+        if self._closing.is_set() or self._ended.is_set():
+            return
+        self.alive = False
+        with self._send_lock, contextlib.suppress(OSError):
+            self.sock.shutdown(socket.SHUT_WR)
+        if threading.current_thread() is self._reader_thread:
+            return  # called from a listener: the reader will see the EOF after returning
+        if not self._ended.wait(timeout):
+            self.close(f"peer did not close within {timeout:.1f} s of our end of stream")
 
     def close(self, reason: str = "closed") -> None:
         """Ask the reader loop to end (thread-safe; the reader closes the socket)."""
@@ -875,8 +898,8 @@ class IgtlClient(_Endpoint):
                 self._thread.start()
             deadline = None if timeout is None else time.monotonic() + timeout
             while not self.is_connected:
-                if not self._thread.is_alive():
-                    return False
+                if self._closing.is_set() or not self._thread.is_alive():
+                    return False  # closed from another thread, or gave up
                 if not self.reconnect and self._attempts >= 1 and self._conn is None:
                     return False
                 if deadline is None:
@@ -915,11 +938,15 @@ class IgtlClient(_Endpoint):
         conn = self._conn
         return conn is not None and conn.alive
 
-    def disconnect(self) -> None:
-        """Drop the current connection (it will be re-established if ``reconnect``)."""
+    def disconnect(self, timeout: float = 1.0) -> None:
+        """Drop the current connection (it will be re-established if ``reconnect``).
+
+        Graceful: everything sent before is read by the server before the link
+        ends (see :meth:`_Connection.close_gracefully`).
+        """
         conn = self._conn
         if conn is not None:
-            conn.close("disconnected locally")
+            conn.close_gracefully(timeout)
 
     # -- sending
     def send(self, message: Message) -> None:
