@@ -23,6 +23,7 @@ import numpy as np
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
+from navapp.tracking.stats import median_rows
 
 __all__ = [
     "ArtifactEnd",
@@ -217,8 +218,8 @@ def find_void_end(
     if len(idx) < 3:
         return None
     windows = np.lib.stride_tricks.sliding_window_view(v, width)  # windows[j] = v[j:j+width]
-    before = np.median(windows[idx - b], axis=1)
-    beyond = np.median(windows[idx + a], axis=1)
+    before = median_rows(windows[idx - b])
+    beyond = median_rows(windows[idx + a])
     ok = np.isfinite(before) & np.isfinite(beyond)
     stepv = np.where(ok, beyond - before, -np.inf)
     noise = max(float(noise), 1e-12)

@@ -50,6 +50,7 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
+from navapp.tracking.stats import median_rows, percentile_columns, percentiles
 from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
 
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
@@ -430,7 +431,7 @@ class NeedleTracker:
         if band is None:
             return None
         strip = band.sample(frame.pixels)
-        floor, top = (float(v) for v in np.percentile(strip[::3, ::3], [1.0, 99.0]))
+        floor, top = (float(v) for v in percentiles(strip[::3, ::3], (1.0, 99.0)))
         k = max(1, round(c.valley_offset_mm / step))
         response = valley_darkness(
             strip,
@@ -503,10 +504,11 @@ class NeedleTracker:
             return None
         centre = np.abs(rel) <= 0.6
         floor = prof[:, centre].min(axis=1)
-        left_lv = np.median(prof[:, rel <= -c.edge_search_mm + 1.5], axis=1)
-        right_lv = np.median(prof[:, rel >= c.edge_search_mm - 1.5], axis=1)
+        left_lv = median_rows(prof[:, rel <= -c.edge_search_mm + 1.5])
+        right_lv = median_rows(prof[:, rel >= c.edge_search_mm - 1.5])
         contrast = np.minimum(left_lv, right_lv) - floor
-        span = float(np.percentile(prof, 99) - np.percentile(prof, 1))
+        p1, p99 = percentiles(prof, (1.0, 99.0))
+        span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
         if ok.sum() < 8:
             return None
@@ -638,11 +640,12 @@ class NeedleTracker:
         keep = np.isfinite(nulls).mean(axis=0) > 0.5
         if keep.sum() < 4:
             return None
-        null = np.percentile(np.nan_to_num(nulls[:, keep], nan=0.0), c.score_quantile, axis=0)
-        score = float(np.percentile(prof, c.score_quantile))
-        centre = float(np.median(null))
+        null = percentile_columns(np.nan_to_num(nulls[:, keep], nan=0.0), c.score_quantile)
+        score = float(percentiles(prof, (c.score_quantile,))[0])
+        centre = float(percentiles(null, (50.0,))[0])
         spread = max(
-            1.4826 * float(np.median(np.abs(null - centre))), c.min_null_spread * level.scale
+            1.4826 * float(percentiles(np.abs(null - centre), (50.0,))[0]),
+            c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
         coverage = float(np.sum(prof > centre + 2.0 * spread)) / max(int(rows.sum()), 1)
@@ -691,7 +694,8 @@ class NeedleTracker:
             return None
         # intensity noise: spread of successive differences along the needle
         d = np.diff(prof[finite])
-        noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
+        noise = 1.4826 * float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
+        noise /= math.sqrt(2.0)
         return find_void_end(
             s,
             prof,

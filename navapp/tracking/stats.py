@@ -1,0 +1,75 @@
+"""Order statistics without ``np.percentile``'s per-call overhead.
+
+The tracker takes a dozen percentiles and medians of small arrays (a few hundred to a
+few thousand samples) per frame; ``np.percentile`` / ``np.median`` spend most of their
+time in argument handling there. These helpers do one ``np.partition`` and the same
+linear interpolation as numpy's default ``method="linear"`` (equal results up to
+float rounding; the tests compare them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["median_rows", "percentile_columns", "percentiles"]
+
+
+def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """numpy's linear interpolation between order statistics (monotone in ``t``)."""
+    d = b - a
+    return np.where(t >= 0.5, b - d * (1.0 - t), a + d * t)
+
+
+def percentiles(values: np.ndarray, qs) -> np.ndarray:
+    """Percentiles ``qs`` (K,) in [0, 100] of all of ``values`` (any shape, finite), float64 (K,).
+
+    Same definition as ``np.percentile(values, qs)`` (linear interpolation between
+    the closest ranks). ``values`` must not be empty.
+    """
+    a = np.asarray(values).ravel()
+    n = a.size
+    if n == 0:
+        raise ValueError("percentiles of an empty array")
+    pos = np.asarray(qs, dtype=np.float64) * ((n - 1) / 100.0)
+    lo = np.floor(pos).astype(np.intp)
+    hi = np.minimum(lo + 1, n - 1)
+    kth = sorted({*lo.tolist(), *hi.tolist()})
+    part = np.partition(a, kth).astype(np.float64, copy=False)
+    return _lerp(part[lo], part[hi], pos - lo)
+
+
+def median_rows(values: np.ndarray) -> np.ndarray:
+    """Median (R,) of every row of ``values`` (R, K), float64; NaN for rows holding a NaN.
+
+    Same as ``np.median(values, axis=1)``.
+    """
+    a = np.asarray(values)
+    r, k = a.shape
+    if k == 0:
+        return np.full(r, np.nan)
+    mid = k // 2
+    kth = [mid - 1, mid] if k % 2 == 0 else [mid]
+    part = np.partition(a, kth, axis=1)
+    if k % 2:
+        out = part[:, mid].astype(np.float64)
+    else:
+        out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
+    if a.dtype.kind == "f":
+        bad = np.isnan(a).any(axis=1)
+        if bad.any():
+            out[bad] = np.nan
+    return out
+
+
+def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
+    """The ``q``-th percentile (C,) of every column of ``values`` (R, C) (finite), float64.
+
+    Same as ``np.percentile(values, q, axis=0)``.
+    """
+    a = np.asarray(values)
+    n = a.shape[0]
+    pos = float(q) * (n - 1) / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(a, sorted({lo, hi}), axis=0)
+    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), np.float64(pos - lo))

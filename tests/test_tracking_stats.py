@@ -1,0 +1,37 @@
+"""The tracker's order statistics equal numpy's (linear percentiles, medians)."""
+
+import numpy as np
+import pytest
+
+from navapp.tracking.stats import median_rows, percentile_columns, percentiles
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 101, 2000])
+def test_percentiles_match_numpy(n):
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=n).astype(np.float32)
+    qs = (0.0, 1.0, 25.0, 50.0, 75.0, 95.0, 99.0, 100.0)
+    np.testing.assert_allclose(percentiles(x, qs), np.percentile(x, qs), rtol=1e-6, atol=1e-7)
+    x2 = x.reshape(1, -1)
+    assert percentiles(x2[:, ::2], (50.0,))[0] == pytest.approx(np.median(x2[:, ::2]))
+
+
+@pytest.mark.parametrize("k", [1, 2, 5, 8])
+def test_median_rows_and_percentile_columns_match_numpy(k):
+    rng = np.random.default_rng(k)
+    a = rng.normal(size=(30, k))
+    np.testing.assert_allclose(median_rows(a), np.median(a, axis=1))
+    np.testing.assert_allclose(percentile_columns(a, 50.0), np.percentile(a, 50.0, axis=0))
+    np.testing.assert_allclose(percentile_columns(a, 37.0), np.percentile(a, 37.0, axis=0))
+
+
+def test_median_rows_propagates_nan():
+    a = np.arange(12.0).reshape(3, 4)
+    a[1, 2] = np.nan
+    out = median_rows(a)
+    assert np.isnan(out[1]) and out[0] == 1.5 and out[2] == 9.5
+
+
+def test_percentiles_of_nothing_is_an_error():
+    with pytest.raises(ValueError):
+        percentiles(np.zeros(0), (50.0,))
