@@ -531,6 +531,24 @@ def write_plots(report: EvaluationReport, folder: str | Path) -> list[Path]:
             q = np.array(filt)
             ax.plot(q[:, 0], q[:, 1], "b-", lw=1.2, label="Kalman filter estimate")
         ax.axhline(0.0, color="0.5", lw=0.6)
+        # a robust vertical range: a few wild detections must not flatten the rest
+        values = np.array([v for _, v in det + filt], dtype=np.float64)
+        values = values[np.isfinite(values)]
+        if values.size:
+            lo, hi = np.percentile(values, (3.0, 97.0))
+            span = max(hi - lo, 1e-3)
+            y0, y1 = min(lo - 0.5 * span, 0.0), max(hi + 0.5 * span, 0.0)
+            outside = int(np.sum((values < y0) | (values > y1)))
+            ax.set_ylim(y0, y1)
+            if outside:
+                ax.text(
+                    0.01,
+                    0.02,
+                    f"{outside} values outside the plotted range",
+                    transform=ax.transAxes,
+                    fontsize=8,
+                    color="0.3",
+                )
         unit = "degrees" if name == "theta_deg" else "pixels"
         ax.set_xlabel("frame (instance)")
         ax.set_ylabel(f"error in {labels[name]} [{unit}]")
