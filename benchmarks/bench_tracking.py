@@ -132,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="simulation seed of every sequence (0)")
     ap.add_argument("--circle-every", type=int, default=10, help="skimage circle peer stride")
     ap.add_argument("--only", nargs="*", default=None, help="sequence names to run")
-    ap.add_argument("--out", default=str(HERE / "results" / "tracking.json"))
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="JSON to write (benchmarks/results/tracking.json; tracking-quick.json with --quick)",
+    )
     ap.add_argument("--no-navapp", action="store_true", help="peers only (tracker absent)")
     args = ap.parse_args(argv)
     frames_n = args.frames or (5 if args.quick else 220)
@@ -269,7 +273,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"CPU {ok(t['opencv_20x_cpu_met'])} "
                 f"| {ok(t['skimage_faster_met'])} |"
             )
-    out_path = Path(args.out)
+    out_path = Path(
+        args.out or HERE / "results" / ("tracking-quick.json" if args.quick else "tracking.json")
+    )
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"\nwrote {out_path}")
