@@ -32,6 +32,7 @@ both on the same noisy arcs. :meth:`ArcShape.to_model` still reports the thesis'
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,13 +61,20 @@ class Reference:
     def to_local(self, uv: np.ndarray) -> np.ndarray:
         """Plane mm (N, 2) to reference coordinates (N, 2): along ``tangent``, along ``normal``."""
         d = np.asarray(uv, dtype=np.float64) - self.point
-        t, n = self.tangent, self.normal
-        return np.column_stack([d @ t, d @ n])
+        tx, ty = float(self.tangent[0]), float(self.tangent[1])
+        out = np.empty(d.shape)
+        out[..., 0] = d[..., 0] * tx + d[..., 1] * ty
+        out[..., 1] = d[..., 1] * tx - d[..., 0] * ty
+        return out
 
     def to_plane(self, local: np.ndarray) -> np.ndarray:
         """Reference coordinates (N, 2) back to plane mm (N, 2)."""
         q = np.atleast_2d(np.asarray(local, dtype=np.float64))
-        return self.point + q[:, :1] * self.tangent + q[:, 1:2] * self.normal
+        tx, ty = float(self.tangent[0]), float(self.tangent[1])
+        out = np.empty(q.shape)
+        out[:, 0] = self.point[0] + q[:, 0] * tx - q[:, 1] * ty
+        out[:, 1] = self.point[1] + q[:, 0] * ty + q[:, 1] * tx
+        return out
 
 
 def _sin_over(kappa: float, s: np.ndarray) -> np.ndarray:
@@ -111,16 +119,30 @@ class ArcShape:
     def points_local(self, s) -> np.ndarray:
         """Points (N, 2) at arc lengths ``s`` (N,) mm, reference coordinates."""
         s = np.asarray(s, dtype=np.float64).reshape(-1)
-        p0, t, n = self.start_local()
+        c, sn = math.cos(self.phi), math.sin(self.phi)
         a = _sin_over(self.kappa, s)
+        out = np.empty((len(s), 2))
+        if self.kappa == 0.0:
+            out[:, 0] = a * c
+            out[:, 1] = self.e + a * sn
+            return out
         b = _one_minus_cos_over(self.kappa, s)
-        return p0 + a[:, None] * t + b[:, None] * n
+        out[:, 0] = a * c - b * sn
+        out[:, 1] = self.e + a * sn + b * c
+        return out
 
     def tangents_local(self, s) -> np.ndarray:
         """Unit tangents (N, 2) at arc lengths ``s``, reference coordinates."""
         s = np.asarray(s, dtype=np.float64).reshape(-1)
+        out = np.empty((len(s), 2))
+        if self.kappa == 0.0:
+            out[:, 0] = math.cos(self.phi)
+            out[:, 1] = math.sin(self.phi)
+            return out
         ang = self.phi + self.kappa * s
-        return np.column_stack([np.cos(ang), np.sin(ang)])
+        out[:, 0] = np.cos(ang)
+        out[:, 1] = np.sin(ang)
+        return out
 
     def coordinates_local(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc length ``s`` (N,) of the closest curve point and signed lateral offset (N,).
@@ -130,18 +152,22 @@ class ArcShape:
         full circle; arc lengths are in (-pi/|kappa|, pi/|kappa|]).
         """
         q = np.asarray(q, dtype=np.float64)
-        p0, t, n = self.start_local()
-        d = q - p0
-        along = d @ t
-        across = d @ n
+        c, sn = math.cos(self.phi), math.sin(self.phi)
+        n = (-sn, c)
+        dx = q[:, 0]
+        dy = q[:, 1] - self.e
+        along = dx * c + dy * sn
+        across = dy * c - dx * sn
         k = self.kappa
+        if k == 0.0:
+            return along, across
         extent = float(np.max(np.abs(along), initial=0.0))
         if abs(k) * extent < 1e-6:
             # second-order correction keeps tiny curvatures consistent with the arc
             return along, across - 0.5 * k * along * along
         radius = 1.0 / k
         cx, cy = -radius * n[0], -radius * n[1]  # start point relative to the centre
-        rx, ry = d[:, 0] - radius * n[0], d[:, 1] - radius * n[1]  # q relative to the centre
+        rx, ry = dx - radius * n[0], dy - radius * n[1]  # q relative to the centre
         dist = np.hypot(rx, ry)
         ang = np.arctan2(cx * ry - cy * rx, cx * rx + cy * ry)
         s = ang / k
@@ -156,7 +182,11 @@ class ArcShape:
     def tangents_plane(self, ref: Reference, s) -> np.ndarray:
         """Unit tangents (N, 2) in plane mm axes at arc lengths ``s``."""
         tl = self.tangents_local(s)
-        return tl[:, :1] * ref.tangent + tl[:, 1:2] * ref.normal
+        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+        out = np.empty(tl.shape)
+        out[:, 0] = tl[:, 0] * tx - tl[:, 1] * ty
+        out[:, 1] = tl[:, 0] * ty + tl[:, 1] * tx
+        return out
 
     def to_model(self, ref: Reference, geometry: PlaneGeometry, kind: str) -> NeedleModel:
         """The thesis' parameters in the frame's pixels: line ``(rho, theta_deg)`` or arc ``(a, b, r)``.

@@ -285,47 +285,73 @@ def fit_arc(
     w_all = np.asarray(weights, dtype=np.float64)
     shape = initial
     n_par = 3 if fit_kappa else 2
-    inl = np.zeros(len(q), dtype=bool)
-    s = lat = np.zeros(len(q))
-    jtj = None
-    for it in range(iterations):
+    lo_s, hi_s = s_range
+    bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
+
+    def inliers(shape: ArcShape, band: float):
         s, lat = shape.coordinates_local(q)
+        inl = np.abs(lat) <= band
+        if bounded:
+            inl &= (s >= lo_s) & (s <= hi_s)
+        return s, lat, inl
+
+    for it in range(iterations):
         band = band_mm if it == 0 else 0.5 * band_mm + 0.5 * band_mm / (it + 1)
-        inl = (np.abs(lat) <= band) & (s >= s_range[0]) & (s <= s_range[1])
-        if int(inl.sum()) < 2 * n_par + 2:
+        s, lat, inl = inliers(shape, band)
+        if int(np.count_nonzero(inl)) < 2 * n_par + 2:
             return None
-        si, yi, wi = s[inl], lat[inl], w_all[inl]
         # d lateral / d (e, phi, kappa) ~ -(1, s, s^2 / 2) for small turning angles
-        jac = np.column_stack([np.ones_like(si), si, 0.5 * si * si][:n_par])
-        jw = jac * wi[:, None]
-        jtj = jac.T @ jw
-        try:
-            delta = np.linalg.solve(jtj, jw.T @ yi)
-        except np.linalg.LinAlgError:
+        jtj, rhs = _normal_equations(s[inl], lat[inl], w_all[inl], n_par)
+        delta = _solve_small(jtj, rhs)
+        if delta is None:
             return None
         x = shape.vector
         x[:n_par] += delta
         shape = ArcShape.from_vector(x)
         if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
             break
-    s, lat = shape.coordinates_local(q)
-    band = 0.5 * band_mm
-    inl = (np.abs(lat) <= band) & (s >= s_range[0]) & (s <= s_range[1])
-    if int(inl.sum()) < 2 * n_par + 2:
+    s, lat, inl = inliers(shape, 0.5 * band_mm)
+    if int(np.count_nonzero(inl)) < 2 * n_par + 2:
         return None
     si, yi, wi = s[inl], lat[inl], w_all[inl]
     wsum = float(wi.sum())
     if wsum <= 0:
         return None
-    rms = float(np.sqrt(np.sum(wi * yi * yi) / wsum))
+    rms = float(np.sqrt(float(np.dot(wi * yi, yi)) / wsum))
     covered = max(float(si.max() - si.min()), correlation_mm)
     n_independent = covered / correlation_mm
-    wn = wi * (n_independent / wsum)
-    jac = np.column_stack([np.ones_like(si), si, 0.5 * si * si][:n_par])
-    jtj = jac.T @ (jac * wn[:, None])
+    jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
     cov = np.zeros((3, 3))
+    inv = _solve_small(jtj, None)
+    if inv is None:
+        return None
+    cov[:n_par, :n_par] = rms * rms * inv
+    return ArcFit(shape, cov, rms, inl, s, lat)
+
+
+def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
+    """``J^T W J`` (n, n) and ``J^T W y`` (n,) for ``J = (1, s, s^2 / 2)[:n_par]`` from moments."""
+    ws = w * s
+    m0, m1, m2 = float(w.sum()), float(ws.sum()), float(np.dot(ws, s))
+    r0, r1 = float(np.dot(w, y)), float(np.dot(ws, y))
+    if n_par == 2:
+        return np.array([[m0, m1], [m1, m2]]), np.array([r0, r1])
+    wss = ws * s
+    m3, m4 = float(np.dot(wss, s)), float(np.dot(wss * s, s))
+    r2 = 0.5 * float(np.dot(wss, y))
+    jtj = np.array([[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]])
+    return jtj, np.array([r0, r1, r2])
+
+
+def _solve_small(a: np.ndarray, b: np.ndarray | None) -> np.ndarray | None:
+    """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular."""
+    if a.shape == (2, 2):
+        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+        if not np.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a[0, 0] * a[1, 1]):
+            return None
+        inv = np.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / det
+        return inv if b is None else inv @ b
     try:
-        cov[:n_par, :n_par] = rms * rms * np.linalg.inv(jtj)
+        return np.linalg.inv(a) if b is None else np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
         return None
-    return ArcFit(shape, cov, rms, inl, s, lat)
