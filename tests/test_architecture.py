@@ -23,6 +23,7 @@ FORBIDDEN = {
     "session.py": GUI_AND_RENDERING + UPPER_FLOORS,
     "scanner.py": GUI_AND_RENDERING + UPPER_FLOORS,
     "scanner": GUI_AND_RENDERING + UPPER_FLOORS,
+    "guidance.py": GUI_AND_RENDERING + UPPER_FLOORS + ("navapp.session", "navapp.imaging"),
     "igtl": GUI_AND_RENDERING
     + UPPER_FLOORS
     + ("navapp.robot", "navapp.tracking", "navapp.imaging"),

@@ -1,0 +1,272 @@
+"""Live guidance: LiveTracker bookkeeping, and the whole loop on loopback sockets.
+
+The loop test runs the real parts: the virtual robot (BRP over OpenIGTLink), the
+simulated scanner reslicing the demo phantom in the plane of the needle and painting
+the robot's needle, the navigation's RobotLink and ScannerLink, and the tracker.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from navapp.geometry import make_rigid, matrix_lps_to_ras, orthonormal_frame
+from navapp.guidance import (
+    NEEDLE_TIP_DEVICE,
+    GuidanceConfig,
+    GuidanceLoop,
+    GuidePose,
+    LiveTracker,
+    needle_pose_matrix,
+    scan_plane_along,
+    simulated_scanner_tracker_config,
+)
+from navapp.igtl.messages import StringMessage, TransformMessage
+from navapp.imaging.phantom import make_phantom
+from navapp.planning import Plan
+from navapp.robot.link import RobotLink
+from navapp.robot.virtual_robot import VirtualRobot
+from navapp.scanner import NeedleSegment, ScannerLink, SimulatedScanner, paint_needle, reslice
+from navapp.sequence import Frame
+from navapp.tracking import TrackStatus
+from navapp.ui.app import demo_calibration_ras, demo_plan_lps
+
+#: Tracked frames must put the tip this close (mm) to the virtual robot's true tip.
+#: Measured on this loop (1 mm pixels, 1.2 mm needle, Rician noise sigma 40 on a
+#: ~700 signal): at most 0.45 mm over a 30 mm insertion; the bound allows one pixel.
+TIP_BOUND_MM = 1.0
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return make_phantom()
+
+
+def _pose(tip, direction) -> np.ndarray:
+    return needle_pose_matrix(tip, direction)
+
+
+# ------------------------------------------------------------ bookkeeping
+def test_guide_pose_is_tip_minus_depth_along_the_axis():
+    tracker = LiveTracker()
+    d = np.array([0.0, 0.6, 0.8])
+    entry = np.array([10.0, -5.0, 30.0])
+    tracker.update_robot(_pose(entry + 12.0 * d, d), 12.0, time_s=100.0)
+    guide = tracker.guide
+    assert np.allclose(guide.entry_lps, entry)
+    assert np.allclose(guide.direction_lps, d)
+    assert tracker.depth_at() == pytest.approx(12.0)
+
+
+def test_depth_is_interpolated_at_the_frame_time_and_a_moved_guide_starts_over():
+    tracker = LiveTracker()
+    d = np.array([0.0, 0.0, 1.0])
+    entry = np.zeros(3)
+    for t, depth in ((10.0, 5.0), (11.0, 10.0), (12.0, 20.0)):
+        tracker.update_robot(_pose(entry + depth * d, d), depth, time_s=t)
+    first = tracker.guide
+    assert tracker.depth_at(10.5) == pytest.approx(7.5)
+    assert tracker.depth_at(11.75) == pytest.approx(17.5)
+    assert tracker.depth_at(9.0) == pytest.approx(5.0)
+    assert tracker.depth_at(None) == pytest.approx(20.0)
+    # within the tolerance: the same insertion
+    tracker.update_robot(_pose(entry + [0.3, 0, 0] + 21.0 * d, d), 21.0, time_s=12.5)
+    assert tracker.guide is first
+    # the guide moved 5 mm: a new insertion, the old depths are forgotten
+    tracker.update_robot(_pose(entry + [5.0, 0, 0] + 3.0 * d, d), 3.0, time_s=13.0)
+    assert tracker.guide is not first
+    assert tracker.depth_at(10.0) == pytest.approx(3.0)
+
+
+def test_without_reported_depth_the_tip_advance_along_the_axis_is_the_depth():
+    tracker = LiveTracker()
+    d = np.array([0.0, 0.0, 1.0])
+    start = np.array([1.0, 2.0, 3.0])
+    tracker.update_robot(_pose(start, d), None, time_s=1.0)
+    tracker.update_robot(_pose(start + 7.0 * d, d), None, time_s=2.0)
+    assert np.allclose(tracker.guide.entry_lps, start)
+    assert tracker.depth_at() == pytest.approx(7.0)
+    # turned by 5 degrees: a new insertion from where the tip is now
+    turned = np.array([np.sin(np.radians(5.0)), 0.0, np.cos(np.radians(5.0))])
+    tracker.update_robot(_pose(start + 7.0 * d, turned), None, time_s=3.0)
+    assert np.allclose(tracker.guide.entry_lps, start + 7.0 * d)
+    assert tracker.depth_at() == pytest.approx(0.0)
+
+
+def test_guide_pose_tolerances():
+    a = GuidePose(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    b = GuidePose(np.array([0.5, 0.0, 0.0]), np.array([0.0, np.sin(0.01), np.cos(0.01)]))
+    assert not b.differs_from(a, 1.0, 1.0)
+    assert b.differs_from(a, 0.4, 1.0)
+    assert b.differs_from(a, 1.0, 0.5)
+
+
+def test_needle_pose_matrix_and_scan_plane():
+    d = np.array([0.6, 0.0, 0.8])
+    m = needle_pose_matrix([1.0, 2.0, 3.0], d)
+    assert np.allclose(m[:3, 3], [1, 2, 3])
+    assert np.allclose(m[:3, 2], d)
+    assert np.allclose(m[:3, :3].T @ m[:3, :3], np.eye(3))
+    plane = scan_plane_along([0.0, 0.0, 0.0], d, 60.0, size=(100, 120))
+    assert plane.shape == (100, 120)
+    assert np.allclose(plane.centre, 30.0 * d)
+    assert np.allclose(plane.row_direction, d)
+    _, w = plane.patient_to_pixel(np.vstack([np.zeros(3), 50.0 * d]))
+    assert np.allclose(w, 0.0)
+
+
+def test_step_on_a_painted_frame_tracks_the_tip(phantom):
+    """One plain-data step after another, no sockets: frames painted at growing depths."""
+    d = np.array([0.13, 0.0, 0.99])
+    d /= np.linalg.norm(d)
+    entry = np.asarray(phantom.center_lps) - 25.0 * d
+    plane = scan_plane_along(entry, d, 60.0)
+    tracker = LiveTracker(tracker_config=simulated_scanner_tracker_config(1.2))
+    frame = Frame(reslice(phantom, plane), plane, 1, 0.0)
+    tracker.update_robot(_pose(entry, d), 0.0, time_s=0.0)
+    assert tracker.step(frame) is None  # no needle out yet: nothing to track
+    errors = []
+    for i, depth in enumerate(np.arange(4.0, 34.0, 1.0), start=2):
+        t = float(i)
+        tracker.update_robot(_pose(entry + depth * d, d), float(depth), time_s=t)
+        tip = entry + depth * d
+        pixels = paint_needle(reslice(phantom, plane), plane, NeedleSegment(entry, tip))
+        update = tracker.step(Frame(pixels, plane, i, t))
+        assert update.insertion == 1
+        assert update.depth_mm == pytest.approx(depth)
+        if update.status is TrackStatus.TRACKED:
+            errors.append(float(np.linalg.norm(update.tip_lps - tip)))
+            pts = update.needle_points_lps
+            assert np.allclose(pts[-1], update.tip_lps)
+            assert np.linalg.norm(pts[0] - entry) < 1.0
+    assert len(errors) >= 25
+    assert max(errors) <= TIP_BOUND_MM
+
+
+# ------------------------------------------------------------ the loop on sockets
+def _to_targeting(link: RobotLink, plan: Plan) -> None:
+    for outcome in (link.start_up(), link.calibration()):
+        assert outcome.accepted, outcome.describe()
+    assert link.send_calibration(matrix_lps_to_ras(demo_calibration_ras(plan))).accepted
+    assert link.planning().accepted
+    assert link.targeting().accepted
+    pose = make_rigid(orthonormal_frame(plan.direction_lps), plan.target_lps)
+    assert link.send_target(pose).accepted
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_loop_on_loopback_tracks_the_virtual_needle_and_reports_npos(phantom, no_thread_leak):
+    target, entry = demo_plan_lps(phantom)
+    plan = Plan(target, entry)
+    truth: list[tuple[float, np.ndarray]] = []  # (time painted, true tip) per frame
+    robot = VirtualRobot().start()
+    closers = [robot.stop]
+    try:
+        nav = RobotLink("127.0.0.1", robot.port, timeout_s=2.0)
+        closers.insert(0, nav.close)
+        assert nav.connect(5.0)
+        _to_targeting(nav, plan)
+        # The simulated operator at the robot's console (its own connection, not navapp):
+        operator = RobotLink("127.0.0.1", robot.port, timeout_s=2.0)
+        closers.insert(0, operator.close)
+        assert operator.connect(5.0)
+        assert operator.move_to_target(wait_arrival=True, timeout=30.0).accepted
+        needle = robot.needle()
+        plane = scan_plane_along(needle.guide_exit_lps, needle.direction_lps, 60.0)
+
+        def painted_needle():
+            state = robot.needle()
+            truth.append((time.time(), state.tip_lps.copy()))
+            return state
+
+        scanner = SimulatedScanner(
+            volume=phantom,
+            rate_hz=10.0,
+            needle_source=painted_needle,
+            initial_plane=plane,
+            image_size=(160, 160),
+            streaming=True,
+            noise_sigma=40.0,
+        ).start()
+        closers.insert(0, scanner.stop)
+        scan = ScannerLink("127.0.0.1", scanner.port)
+        closers.insert(0, scan.close)
+        assert scan.connect(5.0)
+        nav.start_polling(10.0)
+        closers.insert(0, nav.stop_polling)
+        loop = GuidanceLoop(
+            nav,
+            scan,
+            GuidanceConfig(report_interval_s=0.3),
+            simulated_scanner_tracker_config(needle.diameter_mm),
+            target_lps=target,
+        ).attach()
+        closers.insert(0, loop.detach)
+        before = len(robot.received())
+        started = operator_insert = robot.insert(20.0)  # the simulated operator's library call
+        assert started.started, operator_insert.reason
+        updates = []
+        deadline = time.monotonic() + started.duration_s + 0.8
+        while time.monotonic() < deadline:
+            got = loop.next_frame(0.5)
+            if got is None:
+                continue
+            update = loop.process(*got)
+            if update is not None:
+                updates.append(update)
+        during = robot.received()[before:]
+    finally:
+        for close in closers:
+            close()
+
+    tracked = [u for u in updates if u.status is TrackStatus.TRACKED]
+    assert len(updates) >= 15
+    assert len(tracked) >= 0.7 * len(updates)
+    times = np.array([t for t, _ in truth])
+    errors = []
+    for u in tracked:
+        true_tip = truth[int(np.argmin(np.abs(times - u.frame_time_s)))][1]
+        errors.append(float(np.linalg.norm(u.tip_lps - true_tip)))
+    assert max(errors) <= TIP_BOUND_MM, errors
+    assert all(u.insertion == 1 for u in updates)
+    final = updates[-1]
+    assert final.distance_to_target_mm == pytest.approx(
+        float(np.linalg.norm(final.tip_lps - target))
+    )
+    # NPOS went out for tracked frames, rate-limited, and the robot acknowledged them.
+    npos = [m for m in during if m.device_name.startswith("NPOS_")]
+    reported = [r for u in updates for r in u.reports if r.to == "robot"]
+    assert npos and len(npos) == len(reported)
+    assert len(npos) <= started.duration_s / 0.3 + 2
+    assert all(r.sent and r.accepted for r in reported)
+    assert any(r.to == "scanner" and r.sent for u in updates for r in u.reports)
+    # Nothing but position polls and NPOS reached the robot while tracking: no motion command.
+    for m in during:
+        if isinstance(m, StringMessage):
+            assert m.device_name == "CURRENT_POSITION", m
+        else:
+            assert isinstance(m, TransformMessage) and m.device_name.startswith("NPOS_"), m
+    assert NEEDLE_TIP_DEVICE == "NEEDLE_TIP"
+
+
+def test_loop_without_links_takes_offered_frames_newest_first(no_thread_leak):
+    loop = GuidanceLoop().attach()
+    plane = scan_plane_along(np.zeros(3), [0, 0, 1], 40.0, size=(32, 32))
+    frames = [Frame(np.zeros((32, 32), np.float32), plane, i, float(i)) for i in (1, 2, 3)]
+    for f in frames:
+        loop.offer_frame(f)
+    frame, skipped = loop.next_frame(0.1)
+    assert frame.instance == 3 and skipped == 2
+    assert loop.next_frame(0.05) is None
+    assert loop.process(frame) is None  # no robot position yet
+    waiter_result = []
+    waiter = threading.Thread(target=lambda: waiter_result.append(loop.next_frame(5.0)))
+    waiter.start()
+    time.sleep(0.05)
+    loop.detach()
+    waiter.join(2.0)
+    assert waiter_result == [None]
