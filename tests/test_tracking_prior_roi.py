@@ -113,3 +113,21 @@ def test_band_outside_the_frame_is_none():
     ref = Reference(np.array([500.0, 500.0]), np.array([1.0, 0.0]))
     band = straighten_band(g, ref, ArcShape(0, 0, 0), 0.0, 20.0, lambda s: s * 0 + 2.0, 1.0, 0.5)
     assert band is None
+
+
+@pytest.mark.parametrize("entry", [(40.0, 40.0), (0.5, 40.0), (40.0, 1.0)])
+def test_band_inside_flags_match_the_sampling_maps(entry):
+    """``all_inside`` (the fast path) holds exactly when every sample is in the frame."""
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 160, 200)
+    ref = Reference(np.array(entry), normalize([0.8, 0.6])[:2])
+    band = straighten_band(g, ref, ArcShape(0, 0, 0), 0.0, 20.0, lambda s: s * 0 + 2.0, 1.0, 0.5)
+    explicit = (
+        (band.map_cols >= 0)
+        & (band.map_cols <= g.columns - 1)
+        & (band.map_rows >= 0)
+        & (band.map_rows <= g.rows - 1)
+    )
+    assert np.array_equal(band.inside_frame, explicit)
+    assert band.all_inside == bool(explicit.all())
+    assert band.all_inside == (entry == (40.0, 40.0))
+    assert np.array_equal(band.band_mask(), band.band_mask() & explicit)

@@ -123,10 +123,23 @@ class KalmanFilter:
         z = np.atleast_1d(np.asarray(z, dtype=np.float64))
         R = np.atleast_2d(np.asarray(R, dtype=np.float64))
         g = CHI2_999.get(len(z), 20.0) if gate is None else float(gate)
-        d2 = self.distance2(z, R, H)
+        # one innovation for the gate and the update (same algebra as :func:`update`)
+        x, P = self._x, self._P
+        pht = P @ H.T
+        S = H @ pht + R
+        y = z - H @ x
+        try:
+            s_inv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return GatedUpdate(False, float("inf"), g)
+        d2 = float(y @ s_inv @ y)
         if not np.isfinite(d2) or d2 > g:
             return GatedUpdate(False, d2, g)
-        self.update(z, R, H)
+        K = pht @ s_inv
+        ikh = np.eye(len(x)) - K @ H
+        P_new = ikh @ P @ ikh.T + K @ R @ K.T
+        self._x = x + K @ y
+        self._P = 0.5 * (P_new + P_new.T)
         return GatedUpdate(True, d2, g)
 
     def reset(self, x, P) -> None:

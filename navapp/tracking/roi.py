@@ -17,6 +17,7 @@ comparison), and a curved band costs the same as a straight one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -58,6 +59,8 @@ class StraightBand:
         half_width: (R,) band half width (mm) per row; columns beyond it are context.
         map_cols, map_rows: (R, C) float32 frame pixel coordinates of every sample.
         inside_frame: (R, C) bool, the sample lies inside the frame.
+        all_inside: every sample lies inside the frame (the usual case: later stages
+            then skip their per-sample frame checks).
     """
 
     geometry: PlaneGeometry
@@ -69,6 +72,7 @@ class StraightBand:
     map_cols: np.ndarray
     map_rows: np.ndarray
     inside_frame: np.ndarray
+    all_inside: bool = False
 
     @property
     def step_s(self) -> float:
@@ -90,17 +94,33 @@ class StraightBand:
 
     def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
         """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
-        return (
-            np.abs(self.y)[None, :] <= (self.half_width + extra_mm)[:, None]
-        ) & self.inside_frame
+        mask = self._abs_y[None, :] <= (self.half_width + extra_mm)[:, None]
+        return mask if self.all_inside else mask & self.inside_frame
+
+    @cached_property
+    def _abs_y(self) -> np.ndarray:
+        return np.abs(self.y)
+
+    @cached_property
+    def centre_local(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points (R, 2) and unit tangents (R, 2) of the band's curve at the rows, reference coordinates."""
+        return self.shape.points_local(self.s), self.shape.tangents_local(self.s)
 
     def to_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Reference coordinates (N, 2) mm of strip positions (fractional row, column indices)."""
-        s = self.s[0] + np.asarray(rows, dtype=np.float64) * self.step_s
+        rows = np.asarray(rows)
         y = self.y[0] + np.asarray(cols, dtype=np.float64) * self.step_y
-        centre = self.shape.points_local(s)
-        tang = self.shape.tangents_local(s)
-        return centre + y[:, None] * np.column_stack([-tang[:, 1], tang[:, 0]])
+        out = np.empty((len(y), 2))
+        if rows.dtype.kind in "iu":
+            centre, tang = self.centre_local
+            centre, tang = centre[rows], tang[rows]
+        else:
+            s = self.s[0] + rows.astype(np.float64) * self.step_s
+            centre = self.shape.points_local(s)
+            tang = self.shape.tangents_local(s)
+        out[:, 0] = centre[:, 0] - y * tang[:, 1]
+        out[:, 1] = centre[:, 1] + y * tang[:, 0]
+        return out
 
     def lateral_of(self, other: ArcShape) -> np.ndarray:
         """(R,) lateral offset (mm, strip columns' axis) of ``other`` at each row's arc length.
@@ -110,8 +130,7 @@ class StraightBand:
         order in the difference of direction.
         """
         pts = other.points_local(self.s)
-        centre = self.shape.points_local(self.s)
-        tang = self.shape.tangents_local(self.s)
+        centre, tang = self.centre_local
         d = pts - centre
         along = np.sum(d * tang, axis=1)
         across = d[:, 1] * tang[:, 0] - d[:, 0] * tang[:, 1]
@@ -153,11 +172,21 @@ def straighten_band(
     sr, sc = geometry.pixel_spacing
     cols = (centre[:, 0:1] + y[None, :] * normal[:, 0:1]) / sc
     rows = (centre[:, 1:2] + y[None, :] * normal[:, 1:2]) / sr
-    inside = (
-        (cols >= 0) & (cols <= geometry.columns - 1) & (rows >= 0) & (rows <= geometry.rows - 1)
+    # the samples of a row lie on a segment: its two ends bound them all
+    ends_c, ends_r = cols[:, [0, -1]], rows[:, [0, -1]]
+    last_c, last_r = geometry.columns - 1, geometry.rows - 1
+    all_inside = bool(
+        ends_c.min() >= 0
+        and ends_c.max() <= last_c
+        and ends_r.min() >= 0
+        and ends_r.max() <= last_r
     )
-    if not inside.any():
-        return None
+    if all_inside:
+        inside = np.ones(cols.shape, dtype=bool)
+    else:
+        inside = (cols >= 0) & (cols <= last_c) & (rows >= 0) & (rows <= last_r)
+        if not inside.any():
+            return None
     return StraightBand(
         geometry,
         reference,
@@ -168,4 +197,5 @@ def straighten_band(
         cols.astype(np.float32),
         rows.astype(np.float32),
         inside,
+        all_inside,
     )

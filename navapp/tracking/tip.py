@@ -217,9 +217,9 @@ def find_void_end(
     idx = idx[(idx - b >= 0) & (idx + b < n)]
     if len(idx) < 3:
         return None
-    windows = np.lib.stride_tricks.sliding_window_view(v, width)  # windows[j] = v[j:j+width]
-    before = median_rows(windows[idx - b])
-    beyond = median_rows(windows[idx + a])
+    span = np.arange(width)
+    before = median_rows(v[(idx - b)[:, None] + span])  # v[j - b : j - a + 1]
+    beyond = median_rows(v[(idx + a)[:, None] + span])  # v[j + a : j + b + 1]
     ok = np.isfinite(before) & np.isfinite(beyond)
     stepv = np.where(ok, beyond - before, -np.inf)
     noise = max(float(noise), 1e-12)

@@ -440,9 +440,12 @@ class NeedleTracker:
             c.min_contrast,
             value_range=(floor, top),
         )
-        response[~band.inside_frame] = 0.0
+        if not band.all_inside:
+            response[~band.inside_frame] = 0.0
         # local background: the band's surroundings, clear of the shifted-edge columns
-        ring = ~band.band_mask(c.background_gap_mm) & band.inside_frame
+        ring = ~band.band_mask(c.background_gap_mm)
+        if not band.all_inside:
+            ring &= band.inside_frame
         ring[:, :k] = False
         ring[:, -k:] = False
         samples = response[::3][ring[::3]]
@@ -608,14 +611,18 @@ class NeedleTracker:
             y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
         ) / band.step_y
         n_cols = values.shape[1]
-        c0 = np.floor(pos).astype(np.int64)
-        ok = (c0 >= 0) & (c0 < n_cols - 1)
-        c0c = np.clip(c0, 0, n_cols - 2)
-        f = pos - c0
-        r = r[:, None]
-        v = values[r, c0c] * (1.0 - f) + values[r, c0c + 1] * f
-        ok &= band.inside_frame[r, c0c] & band.inside_frame[r, c0c + 1]
-        return np.where(ok, v, np.nan)
+        c0f = np.floor(pos)
+        ok = (c0f >= 0) & (c0f < n_cols - 1)
+        f = pos - c0f
+        flat = np.clip(c0f, 0, n_cols - 2).astype(np.intp)
+        flat += (r * n_cols)[:, None]
+        vflat = values.reshape(-1)
+        v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
+        if not band.all_inside:
+            inside = band.inside_frame.reshape(-1)
+            ok &= inside.take(flat) & inside.take(flat + 1)
+        v[~ok] = np.nan
+        return v
 
     def _quality(
         self, fit, band: StraightBand, response, level, s_tip, strip, strip_range
@@ -640,7 +647,9 @@ class NeedleTracker:
         keep = np.isfinite(nulls).mean(axis=0) > 0.5
         if keep.sum() < 4:
             return None
-        null = percentile_columns(np.nan_to_num(nulls[:, keep], nan=0.0), c.score_quantile)
+        nulls = nulls[:, keep]
+        nulls[np.isnan(nulls)] = 0.0
+        null = percentile_columns(nulls, c.score_quantile)
         score = float(percentiles(prof, (c.score_quantile,))[0])
         centre = float(percentiles(null, (50.0,))[0])
         spread = max(
