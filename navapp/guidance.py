@@ -64,6 +64,7 @@ __all__ = [
     "needle_pose_matrix",
     "scan_plane_along",
     "simulated_scanner_tracker_config",
+    "tracking_overlay",
 ]
 
 log = logging.getLogger(__name__)
@@ -148,6 +149,8 @@ class GuidanceUpdate:
         target_lps: (3,) the planned target when known.
         reports: the reports this frame triggered (empty when none was due).
         skipped_frames: frames that arrived while this one waited and were not tracked.
+        frame: the tracked frame itself (for drawing the overlay; :meth:`without_frame`
+            drops it before an update is kept for long).
     """
 
     result: TrackResult
@@ -160,6 +163,7 @@ class GuidanceUpdate:
     target_lps: np.ndarray | None = None
     reports: tuple[ReportOutcome, ...] = ()
     skipped_frames: int = 0
+    frame: Frame | None = field(default=None, repr=False)
 
     @property
     def status(self) -> TrackStatus:
@@ -198,6 +202,9 @@ class GuidanceUpdate:
     def with_reports(self, reports: tuple[ReportOutcome, ...]) -> GuidanceUpdate:
         return _replace(self, reports=reports)
 
+    def without_frame(self) -> GuidanceUpdate:
+        return self if self.frame is None else _replace(self, frame=None)
+
 
 def _replace(update: GuidanceUpdate, **changes) -> GuidanceUpdate:
     return dataclasses.replace(update, **changes)
@@ -216,6 +223,37 @@ def simulated_scanner_tracker_config(
     """
     offset = max(2.0 * float(needle_diameter_mm), 1.5)
     return dataclasses.replace(base or TrackerConfig(), void_tip_offset_mm=offset)
+
+
+#: Overlay colours (RGB): tracked needle, tracked tip, kinematic (robot) tip.
+OVERLAY_NEEDLE = (255, 140, 12)
+OVERLAY_TIP = (255, 115, 255)
+
+
+def tracking_overlay(frame: Frame, update: GuidanceUpdate | None) -> np.ndarray:
+    """The frame as an (rows, columns, 3) uint8 RGB image with the tracked needle drawn on it.
+
+    Grey levels are the 1st to 99.5th percentile of the frame; the tracked needle
+    (its points projected into the frame's plane) is an orange line, the tracked
+    tip a magenta ring. Nothing is drawn for a lost frame or without an update.
+    """
+    import cv2
+
+    px = np.asarray(frame.pixels, dtype=np.float32)
+    lo, hi = np.percentile(px, [1.0, 99.5])
+    grey = np.clip((px - lo) / max(float(hi - lo), 1e-6) * 255.0, 0, 255).astype(np.uint8)
+    rgb = np.ascontiguousarray(np.repeat(grey[:, :, None], 3, axis=2))
+    if update is None or update.needle_points_lps is None or update.tip_lps is None:
+        return rgb
+    shift = 4  # fixed-point bits: sub-pixel positions
+    scale = float(1 << shift)
+    pts, _ = frame.geometry.patient_to_pixel(update.needle_points_lps)
+    poly = np.round(pts * scale).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(rgb, [poly], False, OVERLAY_NEEDLE, 1, cv2.LINE_AA, shift)
+    tip, _ = frame.geometry.patient_to_pixel(update.tip_lps[None, :])
+    centre = tuple(int(v) for v in np.round(tip[0] * scale))
+    cv2.circle(rgb, centre, int(3 * scale), OVERLAY_TIP, 1, cv2.LINE_AA, shift)
+    return rgb
 
 
 def needle_pose_matrix(tip_lps, direction_lps) -> np.ndarray:
@@ -414,6 +452,7 @@ class LiveTracker:
             needle_points_lps=_needle_points(result, guide, frame.geometry),
             target_lps=self.target_lps,
             skipped_frames=int(skipped_frames),
+            frame=frame,
         )
 
 

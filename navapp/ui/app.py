@@ -5,7 +5,14 @@
   demo volume through the loader, start the virtual robot and the simulated
   scanner on loopback, connect, place a sample target and entry, bring the robot
   to TARGETING with a calibration and send the plan (the robot's verdict shows).
-  It never sends MOVE_TO_TARGET: moving stays the user's decision.
+  The navigation never sends MOVE_TO_TARGET: moving stays the user's decision.
+  With ``insertion`` (``navapp --demo``) the live guidance loop follows: a
+  *simulated operator* standing in for the person at the robot (its own console
+  connection to the virtual robot, not the navigation's link, labelled in the log)
+  moves the robot to the target and inserts the needle with the virtual robot's
+  library call ``insert_to_target()``, while the scanner images the plane of the
+  needle and the window tracks it live (tracked needle in all views, NPOS to the
+  robot).
 - With no display (no ``DISPLAY``/``WAYLAND_DISPLAY``, or the ``offscreen`` Qt
   platform) the demo runs on Qt's offscreen platform with OSMesa render windows,
   writes each view and the whole window to PNG files, prints where they are and
@@ -132,16 +139,24 @@ class Demo:
         window: the :class:`navapp.ui.main_window.MainWindow`.
         on_finished: called once with a list of notes (what worked, what did not).
         scanner: also start the simulated scanner and connect to it.
+        insertion: after the plan, simulate the operator's insertion and track it live
+            (needs the scanner).
     """
 
     STEP_TIMEOUT_S = 15.0
+    #: The scan plane runs this far past the planned path's length (mm).
+    PLANE_MARGIN_MM = 20.0
 
-    def __init__(self, window, on_finished=None, scanner: bool = True) -> None:
+    def __init__(self, window, on_finished=None, scanner: bool = True, insertion: bool = False):
         from PySide6.QtCore import QTimer
 
         self.window = window
         self.on_finished = on_finished
         self.use_scanner = scanner
+        self.insertion = insertion and scanner
+        self._operator_task = None
+        self._arrival = None
+        self._insertion_end: float | None = None
         self.notes: list[str] = []
         self.finished = False
         self._poll = QTimer(window)
@@ -294,12 +309,132 @@ class Demo:
         self.notes.append(
             f"scanner: streaming in the plane of the path ({self.window.links.scanner.frames_received} frame(s) so far)"
         )
+        if not self.insertion or not (
+            self.window.session.robot_verdict and self.window.session.robot_verdict.reachable
+        ):
+            self._finish()
+            return
+        self._operator_moves_to_target()
+
+    # ------------------------------------------------------------ live guidance
+    def _operator_log(self, text: str) -> None:
+        self.notes.append(f"simulated operator: {text}")
+        self.window.session.add_log("app", "info", f"SIMULATED OPERATOR (not navapp): {text}")
+
+    def _operator_moves_to_target(self) -> None:
+        """The person at the robot moves it to the target from the robot's own console.
+
+        The virtual robot only inserts in MOVE_TO_TARGET (aligned) or MANUAL, and its
+        library has no call that changes phase, so the operator uses a console
+        connection of its own; the navigation's link never sends a motion command.
+        """
+        from navapp.robot.link import RobotLink
+        from navapp.ui.workers import TaskThread
+
+        robot = self.window.links.simulators.robot
+        self._operator_log(
+            f"MOVE_TO_TARGET from the robot's console (its own connection to 127.0.0.1:{robot.port})"
+        )
+
+        def move(progress, cancelled):
+            console = RobotLink("127.0.0.1", robot.port, timeout_s=2.0)
+            try:
+                if not console.connect(5.0):
+                    raise RuntimeError("the robot's console cannot connect")
+                return console.move_to_target(wait_arrival=True, timeout=self.STEP_TIMEOUT_S)
+            finally:
+                console.close()
+
+        task = TaskThread(move, "simulated-operator")
+        task.succeeded.connect(lambda outcome: setattr(self, "_arrival", outcome))
+        task.failed.connect(lambda exc: setattr(self, "_arrival", exc))
+        self._operator_task = task
+        task.start()
+        self._wait(lambda: self._arrival is not None, self._arrived, "the robot's move")
+
+    def _arrived(self) -> None:
+        outcome = self._arrival
+        if not getattr(outcome, "accepted", False):
+            self.notes.append(f"the robot did not reach the target: {outcome}")
+            self._finish()
+            return
+        self._operator_log("robot at the target pose")
+        arrived_tip = outcome.pose_lps[:3, 3]
+        w = self.window
+        self._wait(
+            lambda: (
+                w.session.robot_position_lps is not None
+                and float(np.linalg.norm(w.session.robot_position_lps[:3, 3] - arrived_tip)) < 0.5
+            ),
+            self._image_needle_plane,
+            "the robot's position",
+        )
+
+    def _image_needle_plane(self) -> None:
+        w = self.window
+        guide = w._guide_pose_lps()
+        length = w.session.plan.length_mm + self.PLANE_MARGIN_MM
+        w.links.scanner.send_plane_along_needle(guide, length)
+        self.notes.append("scanner: imaging the plane of the robot's needle axis")
+        if not w.start_tracking():
+            self.notes.append("live tracking could not start")
+            self._finish()
+            return
+        w.show_tracking_panel()
+        robot = w.links.simulators.robot
+        started = robot.insert_to_target()
+        self._operator_log(
+            f"VirtualRobot.insert_to_target() (library call, in-process): {started.reason}"
+            + (f", {started.duration_s:.1f} s" if started.started else "")
+        )
+        if not started.started:
+            self._finish()
+            return
+        self._wait(self._inserted, self._tracked, "the end of the insertion")
+
+    def _inserted(self) -> bool:
+        import time
+
+        robot = self.window.links.simulators.robot
+        if robot.snapshot().inserting:
+            return False
+        if self._insertion_end is None:
+            self._insertion_end = time.time()
+        # two frames acquired after the needle stopped have been tracked
+        after = [
+            u
+            for u in self.window.session.tracking
+            if (getattr(u, "frame_time_s", None) or 0.0) > self._insertion_end
+        ]
+        return len(after) >= 2
+
+    def _tracked(self) -> None:
+        w = self.window
+        counts = w.links.tracking.counts
+        self.notes.append(
+            "live tracking: "
+            + ", ".join(f"{counts.get(k, 0)} {k}" for k in ("tracked", "predicted", "lost"))
+        )
+        latest = w.session.tracking[-1] if w.session.tracking else None
+        if latest is not None and latest.tip_lps is not None:
+            true_tip = w.links.simulators.robot.needle().tip_lps
+            ras = latest.tip_ras
+            self.notes.append(
+                f"tracked tip R {ras[0]:.1f} A {ras[1]:.1f} S {ras[2]:.1f} ({latest.status.value}),"
+                f" {latest.distance_to_target_mm:.1f} mm from the target,"
+                f" {float(np.linalg.norm(latest.tip_lps - true_tip)):.2f} mm from the virtual"
+                f" needle's tip; {latest.time_ms:.1f} ms per frame"
+            )
+        if w.links.tracking.last_report:
+            self.notes.append(f"robot's answer to the last NPOS: {w.links.tracking.last_report}")
         self._finish()
 
     def _finish(self) -> None:
         if self.finished:
             return
         self.finished = True
+        if self._operator_task is not None:
+            self._operator_task.wait(int((self.STEP_TIMEOUT_S + 5.0) * 1000))
         self.window.render_all()
         if self.on_finished is not None:
             self.on_finished(self.notes)
@@ -392,7 +527,7 @@ def run_gui(
                 window.close()
                 app.quit()
 
-        runner = Demo(window, finished)
+        runner = Demo(window, finished, insertion=True)
         window.demo = runner
         QTimer.singleShot(0, runner.start)
         if headless:

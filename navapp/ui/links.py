@@ -11,6 +11,10 @@
   scan plane out), the same way.
 - :class:`Simulators` runs the virtual robot and the simulated scanner in-process
   on loopback, so the app works with no hardware.
+- :class:`TrackingController` runs live needle tracking
+  (:class:`navapp.guidance.GuidanceLoop` on a :class:`navapp.ui.workers.TrackingWorker`
+  thread) on the scanner's frames with the robot's pose and depth; updates go into
+  the session. It reports the tracked tip (NPOS, NEEDLE_TIP) and never moves the robot.
 
 Nothing here commands motion on its own: MOVE_TO_TARGET and MANUAL go out only
 from :meth:`RobotController.request_phase`, which the user's button calls.
@@ -26,12 +30,18 @@ import numpy as np
 from PySide6.QtCore import QObject, Signal, Slot
 
 from navapp.session import LinkState, LinkStatus
-from navapp.ui.workers import SerialExecutor
+from navapp.ui.workers import SerialExecutor, TrackingWorker
 
 if TYPE_CHECKING:  # pragma: no cover
     from navapp.ui.main_window import MainWindow
 
-__all__ = ["LinkControllers", "RobotController", "ScannerController", "Simulators"]
+__all__ = [
+    "LinkControllers",
+    "RobotController",
+    "ScannerController",
+    "Simulators",
+    "TrackingController",
+]
 
 log = logging.getLogger(__name__)
 
@@ -476,6 +486,19 @@ class ScannerController:
             self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")
         return sent
 
+    def send_plane_along_needle(self, guide_pose_lps, length_mm: float) -> bool:
+        """PLANE_0 through the robot's needle axis (guide exit pose, LPS 4x4), rows along it."""
+        if not self._require_link("Scan plane"):
+            return False
+        from navapp.guidance import scan_plane_along
+
+        pose = np.asarray(guide_pose_lps, dtype=np.float64)
+        plane = scan_plane_along(pose[:3, 3], pose[:3, 2], length_mm, across_lps=pose[:3, 0])
+        sent = self.link.send_plane(plane, 0)
+        if not sent:
+            self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")
+        return sent
+
     # ------------------------------------------------------------ link events (GUI thread)
     def _on_frame(self, value) -> None:
         link, frame = value
@@ -653,8 +676,120 @@ class Simulators:
             robot.stop()
 
 
+class TrackingController:
+    """Live tracking of the window (see the module docstring).
+
+    ``counts`` holds how many frames ended tracked / predicted / lost since the start.
+    Tracking stops by itself when the robot or the scanner link goes down.
+    """
+
+    STOP_TIMEOUT_S = 5.0
+
+    def __init__(self, window: MainWindow, links: LinkControllers) -> None:
+        self.window = window
+        self.session = window.session
+        self.links = links
+        self.worker: TrackingWorker | None = None
+        self.counts: dict[str, int] = {}
+        self.last_report = ""
+        #: The latest update with its frame (the session keeps updates without frames).
+        self.last_update = None
+        self.session.subscribe(self._on_link_change, ("robot_link", "scanner_link"))
+
+    @property
+    def running(self) -> bool:
+        return self.worker is not None
+
+    def toggle(self) -> None:
+        if self.running:
+            self.stop()
+        else:
+            self.start()
+
+    def start(self) -> bool:
+        """Start tracking the scanner's frames (both links must be connected)."""
+        from navapp.guidance import GuidanceConfig, GuidanceLoop, simulated_scanner_tracker_config
+        from navapp.tracking import TrackerConfig
+
+        if self.worker is not None:
+            return True
+        robot, scanner = self.links.robot, self.links.scanner
+        if not robot.connected or not scanner.connected:
+            self.window.show_error(
+                "Live tracking",
+                "Tracking needs the robot (its needle pose and depth) and the scanner (its"
+                " frames) connected (Main tab, OpenIGTLink).",
+            )
+            return False
+        simulators = self.links.simulators
+        simulated = (
+            simulators.scanner is not None
+            and self.session.scanner_link.port == simulators.scanner.port
+        )
+        diameter = 1.2
+        if simulators.robot is not None and self.session.robot_link.port == simulators.robot.port:
+            diameter = simulators.robot.needle().diameter_mm
+        # The simulated scanner's void extends past the tip by a known amount (its painter).
+        tracker_config = (
+            simulated_scanner_tracker_config(diameter) if simulated else TrackerConfig()
+        )
+        loop = GuidanceLoop(
+            robot.link,
+            scanner.link,
+            GuidanceConfig(needle_diameter_mm=diameter),
+            tracker_config,
+            target_lps=self.session.target_lps,
+        )
+        self.counts = {"tracked": 0, "predicted": 0, "lost": 0}
+        self.last_report = ""
+        self.last_update = None
+        self.session.clear_tracking()
+        self.worker = TrackingWorker(loop, self._on_update, self._on_error)
+        self.worker.start()
+        self.session.add_log(
+            "app",
+            "info",
+            "live tracking started"
+            + (" (simulated scanner: void-to-tip offset calibrated)" if simulated else ""),
+        )
+        self.window.tracking_changed()
+        return True
+
+    def stop(self) -> None:
+        worker, self.worker = self.worker, None
+        if worker is None:
+            return
+        if not worker.stop(self.STOP_TIMEOUT_S):
+            log.warning("the tracking thread did not stop within %g s", self.STOP_TIMEOUT_S)
+        self.session.add_log(
+            "app", "info", f"live tracking stopped after {worker.frames_done} frame(s)"
+        )
+        self.window.tracking_changed()
+
+    def _on_update(self, update) -> None:
+        if self.worker is None:
+            return
+        status = update.status.value
+        self.counts[status] = self.counts.get(status, 0) + 1
+        for report in update.reports:
+            if report.to == "robot":
+                self.last_report = report.message
+        self.last_update = update
+        self.session.add_tracking_result(update.without_frame())
+
+    def _on_error(self, exc) -> None:
+        self.window.statusBar().showMessage(f"tracking: {exc}", 5000)
+
+    def _on_link_change(self, field: str, value) -> None:
+        if self.worker is not None and value.state in (LinkState.DISCONNECTED, LinkState.ERROR):
+            self.stop()
+
+    def shutdown(self) -> None:
+        self.stop()
+
+
 class LinkControllers:
-    """The robot and scanner controllers and the simulators of one window."""
+    """The robot and scanner controllers, the simulators and live tracking of one window."""
 
     def __init__(self, window: MainWindow) -> None:
         self.window = window
@@ -662,6 +797,7 @@ class LinkControllers:
         self.robot = RobotController(window, self.relay)
         self.scanner = ScannerController(window, self.relay)
         self.simulators = Simulators(window, self.relay)
+        self.tracking = TrackingController(window, self)
 
     def toggle_virtual_robot(self, port: int, connect: bool) -> None:
         self.simulators.toggle_robot(port, connect)
@@ -670,6 +806,7 @@ class LinkControllers:
         self.simulators.toggle_scanner(port, connect)
 
     def shutdown(self, timeout_s: float = 10.0) -> None:
+        self.tracking.shutdown()
         self.robot.shutdown(timeout_s)
         self.scanner.shutdown(timeout_s)
         self.simulators.shutdown()

@@ -55,7 +55,7 @@ from navapp.geometry import (
     ras_to_lps,
 )
 from navapp.planning import load_plan, save_plan
-from navapp.scene import SLICE_VIEW_NAMES, PointMarker, Scene
+from navapp.scene import SLICE_VIEW_NAMES, NeedleActor, PointMarker, Scene
 from navapp.session import LinkState, Session
 from navapp.ui.links import LinkControllers
 from navapp.ui.panels import MainTab, NavigationTab, RobotTab, SimulatedTab
@@ -115,6 +115,10 @@ class MainWindow(QMainWindow):
         self.scene = Scene(view_size=(300, 300))
         #: The needle tip found by the real-time tracker (session ``tracking`` results).
         self.tracked_tip = self.scene.add_actor(PointMarker(color=(1.0, 0.45, 1.0), radius_mm=1.5))
+        #: The needle as the live tracker sees it, from the guide to the tracked tip (orange).
+        self.tracked_needle = self.scene.add_actor(
+            NeedleActor(color=(1.0, 0.55, 0.05), tip_color=(1.0, 0.45, 1.0), shaft_radius_mm=0.7)
+        )
         self.recent_path = Path(recent_path) if recent_path is not None else default_recent_path()
         self.last_error: str | None = None
         self._tasks: set[TaskThread] = set()
@@ -428,20 +432,50 @@ class MainWindow(QMainWindow):
         self.scene.needle.set_visible(self._object_wanted.get("needle", True))
 
     def _update_tracking_actor(self, results) -> None:
-        """The latest tracking result: its tip as a magenta marker (hidden when lost)."""
+        """The latest tracking result: its tip as a magenta marker and, for live guidance
+        updates, the tracked needle (both hidden when lost); the tracking panel's numbers."""
         latest = results[-1] if results else None
         tip = getattr(latest, "tip_lps", None)
+        wanted = self._object_wanted.get("tracked", True)
+        points = getattr(latest, "needle_points_ras", None)
+        if points is None:
+            self.tracked_needle.set_visible(False)
+        else:
+            self.tracked_needle.update_points(points)
+            self.tracked_needle.set_visible(wanted)
         if tip is None:
             self.tracked_tip.set_visible(False)
         else:
             ras = lps_to_ras(tip)
             self.tracked_tip.update(ras)
-            self.tracked_tip.set_visible(self._object_wanted.get("needle", True))
+            self.tracked_tip.set_visible(wanted and self._object_wanted.get("needle", True))
             status = getattr(getattr(latest, "status", None), "value", "")
             self.statusBar().showMessage(
                 f"tracked tip ({status}): R {ras[0]:.1f} A {ras[1]:.1f} S {ras[2]:.1f} mm", 3000
             )
+            if points is not None and self.navigation_tab.tracking.follow_tip.isChecked():
+                self.session.set_slice_point(tip)
+        self.navigation_tab.tracking.show_results(results, self.links.tracking)
         self.render_all()
+
+    def tracking_changed(self) -> None:
+        """Live tracking started or stopped: the panel's button and state."""
+        self.navigation_tab.tracking.show_results(self.session.tracking, self.links.tracking)
+
+    def start_tracking(self) -> bool:
+        """Start live needle tracking on the scanner's frames (Navigation tab)."""
+        return self.links.tracking.start()
+
+    def show_tracking_panel(self) -> None:
+        """The Navigation tab, scrolled to its live tracking panel."""
+        self.tabs.setCurrentIndex(1)
+        scroll = self.tabs.widget(1)
+        panel = self.navigation_tab.tracking
+        scroll.ensureWidgetVisible(panel, 0, 0)
+        scroll.verticalScrollBar().setValue(scroll.verticalScrollBar().maximum())
+
+    def stop_tracking(self) -> None:
+        self.links.tracking.stop()
 
     def show_live_frame(self, frame) -> None:
         """A real-time frame (scanner), drawn at its pose in the 3D view."""
@@ -543,6 +577,8 @@ class MainWindow(QMainWindow):
         elif key == "frame":
             if self.links.scanner.frames_received or self.session.tracking:
                 scene.frame.set_visible(visible)
+        elif key == "tracked":
+            self._update_tracking_actor(self.session.tracking)
         self.render_all()
 
     def set_needle_rotation(self, degrees: float) -> None:

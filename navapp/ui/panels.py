@@ -64,6 +64,7 @@ SCENE_OBJECTS = (
     ("robot", "Robot"),
     ("needle", "Needle"),
     ("frame", "Live MR frame"),
+    ("tracked", "Tracked needle (live)"),
 )
 
 
@@ -207,6 +208,98 @@ class MainTab(QWidget):
                 b.setEnabled(connected)
 
 
+class TrackingPanel(QGroupBox):
+    """Live needle tracking: start / stop, status counts, tip, distance to target, time."""
+
+    def __init__(self, window: MainWindow) -> None:
+        super().__init__("Live tracking (scanner frames)")
+        self.window = window
+        grid = QGridLayout(self)
+        self.toggle_button = QPushButton("Start tracking")
+        self.toggle_button.setToolTip(
+            "Track the needle in the scanner's real-time frames and report its tip to the"
+            " robot (NPOS) and the scanner; tracking never moves the robot"
+        )
+        self.state_label = QLabel("stopped")
+        self.follow_tip = QCheckBox("Slices follow the tracked tip")
+        self.follow_tip.setChecked(True)
+        self.counts_label = QLabel("-")
+        self.tip_label = QLabel("-")
+        self.distance_label = QLabel("-")
+        self.time_label = QLabel("-")
+        self.report_label = QLabel("-")
+        self.report_label.setWordWrap(True)
+        #: The latest tracked frame with the tracked needle drawn on it.
+        self.live_image = QLabel("no frame tracked yet")
+        self.live_image.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.live_image.setMinimumHeight(120)
+        self.live_image.setToolTip("Latest real-time frame: tracked needle orange, tip magenta")
+        grid.addWidget(self.toggle_button, 0, 0)
+        grid.addWidget(self.state_label, 0, 1)
+        grid.addWidget(self.follow_tip, 1, 0, 1, 2)
+        for row, (label, widget) in enumerate(
+            (
+                ("Frames", self.counts_label),
+                ("Tip (RAS mm)", self.tip_label),
+                ("Tip to target", self.distance_label),
+                ("Time per frame", self.time_label),
+                ("Robot (NPOS)", self.report_label),
+            ),
+            start=2,
+        ):
+            grid.addWidget(QLabel(label), row, 0)
+            grid.addWidget(widget, row, 1)
+        grid.addWidget(self.live_image, 7, 0, 1, 2)
+        self.toggle_button.clicked.connect(lambda: window.links.tracking.toggle())
+
+    IMAGE_SIZE = 240
+
+    def _show_frame(self, update) -> None:
+        from PySide6.QtGui import QImage, QPixmap
+
+        from navapp.guidance import tracking_overlay
+
+        rgb = tracking_overlay(update.frame, update)
+        rows, cols, _ = rgb.shape
+        image = QImage(rgb.data, cols, rows, 3 * cols, QImage.Format.Format_RGB888).copy()
+        pixmap = QPixmap.fromImage(image).scaled(
+            self.IMAGE_SIZE,
+            self.IMAGE_SIZE,
+            Qt.AspectRatioMode.KeepAspectRatio,
+            Qt.TransformationMode.SmoothTransformation,
+        )
+        self.live_image.setPixmap(pixmap)
+
+    def show_results(self, results, controller) -> None:
+        """Refresh from the session's tracking results and the tracking controller."""
+        running = controller.running
+        self.toggle_button.setText("Stop tracking" if running else "Start tracking")
+        self.state_label.setText("running" if running else "stopped")
+        counts = controller.counts
+        self.counts_label.setText(
+            " · ".join(f"{k} {counts.get(k, 0)}" for k in ("tracked", "predicted", "lost"))
+        )
+        latest = results[-1] if results else None
+        tip = getattr(latest, "tip_ras", None)
+        if tip is None:
+            self.tip_label.setText("-" if latest is None else "lost")
+        else:
+            self.tip_label.setText(f"R {tip[0]:.1f}  A {tip[1]:.1f}  S {tip[2]:.1f}")
+        distance = getattr(latest, "distance_to_target_mm", None)
+        self.distance_label.setText("-" if distance is None else f"{distance:.1f} mm")
+        times = [r.time_ms for r in results[-20:] if hasattr(r, "time_ms")]
+        if times:
+            self.time_label.setText(
+                f"{times[-1]:.1f} ms (median of last {len(times)}: {np.median(times):.1f} ms)"
+            )
+        else:
+            self.time_label.setText("-")
+        self.report_label.setText(controller.last_report or "-")
+        update = controller.last_update
+        if update is not None and update.frame is not None and results:
+            self._show_frame(update)
+
+
 class NavigationTab(QWidget):
     """Target and entry, the planned path, its transform, warnings, send (thesis Fig. 4.3)."""
 
@@ -272,6 +365,8 @@ class NavigationTab(QWidget):
         self.verdict_label = QLabel("No target sent.")
         self.verdict_label.setWordWrap(True)
         layout.addWidget(self.verdict_label)
+        self.tracking = TrackingPanel(window)
+        layout.addWidget(self.tracking)
         layout.addStretch(1)
 
         self.target_editor.edited.connect(window.set_target_ras)

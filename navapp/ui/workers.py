@@ -5,6 +5,7 @@
   thread as :attr:`TaskThread.progressed`; ``cancelled()`` returns True once
   :meth:`TaskThread.cancel` was called. The result (or the exception) arrives as
   :attr:`TaskThread.succeeded` / :attr:`TaskThread.failed`.
+- :class:`TrackingWorker` runs the live tracking loop on its thread (see its docstring).
 - :class:`SerialExecutor` runs submitted callables one after another on one
   worker thread (robot commands must not overlap: each waits for its
   acknowledgements) and delivers each outcome to a callback on the GUI thread.
@@ -26,7 +27,7 @@ from typing import Any
 
 from PySide6.QtCore import QObject, Signal, Slot
 
-__all__ = ["SerialExecutor", "TaskThread"]
+__all__ = ["SerialExecutor", "TaskThread", "TrackingWorker"]
 
 log = logging.getLogger(__name__)
 
@@ -175,3 +176,71 @@ class SerialExecutor:
         self._jobs.put(None)
         self._thread.join(timeout_s)
         return not self._thread.is_alive()
+
+
+class TrackingWorker(QObject):
+    """The live tracking loop on its own thread: frames in, tracked updates out (queued).
+
+    ``loop`` is a :class:`navapp.guidance.GuidanceLoop`; the thread waits for its
+    newest frame (:meth:`GuidanceLoop.next_frame`), tracks it and reports
+    (:meth:`GuidanceLoop.process`), and emits each update; ``on_update(update)``
+    runs on the GUI thread (this object lives there, so the connection is queued).
+    The GUI thread never runs the tracker.
+    """
+
+    updated = Signal(object)  # navapp.guidance.GuidanceUpdate
+    failed = Signal(object)  # the exception of one frame (the loop keeps going)
+
+    def __init__(self, loop, on_update=None, on_error=None, name: str = "tracking") -> None:
+        super().__init__()
+        self.loop = loop
+        self._on_update = on_update
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.updated.connect(self._deliver)
+        self.failed.connect(self._deliver_error)
+        self.frames_done = 0
+
+    def start(self) -> None:
+        self.loop.attach()
+        self._thread.start()
+
+    def isRunning(self) -> bool:
+        return self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Stop the loop and join the thread (an NPOS in flight ends within its timeout)."""
+        self._stop.set()
+        self.loop.detach()
+        if self._thread.ident is not None:
+            self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    def _run(self) -> None:  # the worker thread
+        while not self._stop.is_set():
+            got = self.loop.next_frame(0.25)
+            if got is None or self._stop.is_set():
+                continue
+            try:
+                update = self.loop.process(*got)
+            except Exception as exc:
+                log.exception("tracking a frame failed")
+                self.failed.emit(exc)
+                continue
+            if update is not None:
+                self.updated.emit(update)
+
+    @Slot(object)
+    def _deliver(self, update) -> None:
+        self.frames_done += 1
+        if self._on_update is not None and not self._stop.is_set():
+            try:
+                self._on_update(update)
+            except Exception:
+                log.exception("tracking update failed in the GUI")
+
+    @Slot(object)
+    def _deliver_error(self, exc) -> None:
+        if self._on_error is not None and not self._stop.is_set():
+            self._on_error(exc)
