@@ -1,0 +1,219 @@
+"""Tracker robustness over simulation seeds: four configurations x seeds 0-4.
+
+Configurations (576x584 frames at 0.352 mm, 220 frames, :mod:`navapp.tracking.simulator`):
+thesis protocol straight and curved, and every realism option on
+(``SimulationConfig.realistic()``) straight and curved. For every seed the sequence is
+simulated in memory, written to a temporary folder and read back (the tracker sees
+what ``navapp track`` sees: DICOM frames, kinematics.json), tracked by
+:class:`navapp.tracking.NeedleTracker` and scored by :func:`navapp.tracking.evaluation.evaluate`
+(what ``navapp evaluate`` prints).
+
+Per seed: tip RMSE / p95 / max over frames with a visible needle (mm), frames without a
+visible needle reported ``tracked``, median ms per frame of ``step`` (wall clock, one
+core: ``cv2.setNumThreads(1)``, one BLAS thread) and, as the peer measured in the same
+run, the median ms of ``cv2.HoughLines`` over the whole thresholded frame
+(:class:`peers.OpenCVWholeFrame`, straight sequences only; curved: n/a) on the same
+frames, interleaved frame by frame so a load change hits both alike.
+
+Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]``;
+prints a markdown table per configuration with the mean over seeds and the targets,
+writes ``benchmarks/results/tracker_seeds.json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
+
+from peers import OpenCVWholeFrame  # noqa: E402
+
+from navapp.sequence import TrackingSequence  # noqa: E402
+from navapp.tracking import NeedleTracker  # noqa: E402
+from navapp.tracking.evaluation import evaluate  # noqa: E402
+from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noqa: E402
+
+#: (name, config, RMSE target mm, median time target ms) per configuration.
+CONFIGURATIONS = (
+    ("thesis straight", SimulationConfig(), 0.3, 2.0),
+    ("thesis curved", SimulationConfig(curved=True), 0.5, 10.0),
+    ("realistic straight", SimulationConfig.realistic(), 0.8, 2.0),
+    ("realistic curved", SimulationConfig.realistic(curved=True), 1.2, 10.0),
+)
+
+
+def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool) -> dict:
+    """Simulate, write, read back, track (and the peer, interleaved); the scores."""
+    seq = TrackingSequence.open(simulate_sequence(cfg).write(folder))
+    frames = list(seq.frames())
+    tracker = NeedleTracker(seq.kinematics)
+    peer = OpenCVWholeFrame(seq.kinematics) if with_peer else None
+    results, times, peer_times = [], [], []
+    for frame in frames:
+        t0 = time.perf_counter()
+        results.append(tracker.step(frame))
+        times.append((time.perf_counter() - t0) * 1e3)
+        if peer is not None:
+            t0 = time.perf_counter()
+            peer.step(frame)
+            peer_times.append((time.perf_counter() - t0) * 1e3)
+    report = evaluate(seq, results)
+    return {
+        "seed": cfg.seed,
+        "tip_rmse_mm": report.tip_rmse_mm,
+        "tip_p95_mm": report.tip_p95_mm,
+        "tip_max_mm": report.tip_max_mm,
+        "status_counts": report.status_counts,
+        "invisible_frames": report.invisible_frames,
+        "invisible_tracked": report.invisible_tracked,
+        "visible_lost": report.visible_lost,
+        "median_ms": float(np.median(times)),
+        "peer_median_ms": float(np.median(peer_times)) if peer_times else None,
+    }
+
+
+def _f(v, fmt=".3f"):
+    return "n/a" if v is None else format(v, fmt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--frames", type=int, default=220, help="frames per sequence (220)")
+    ap.add_argument("--only", nargs="*", default=None, help="configuration names to run")
+    ap.add_argument("--no-peer", action="store_true", help="skip the cv2.HoughLines peer")
+    ap.add_argument("--out", default=str(HERE / "results" / "tracker_seeds.json"))
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    started = time.perf_counter()
+    out: dict = {
+        "benchmark": "tracker_seeds",
+        "command": "python benchmarks/bench_tracker_seeds.py " + " ".join(argv or sys.argv[1:]),
+        "machine": {
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "cv2": cv2.__version__,
+            "numpy": np.__version__,
+            "cpus": os.cpu_count(),
+            "load_average_at_start": list(os.getloadavg()),
+        },
+        "frames_per_sequence": args.frames,
+        "seeds": args.seeds,
+        "configurations": {},
+    }
+    tables = []
+    with tempfile.TemporaryDirectory(prefix="navapp-seeds-") as tmp:
+        for name, base, rmse_max, ms_max in CONFIGURATIONS:
+            if args.only and name not in args.only:
+                continue
+            with_peer = not base.curved and not args.no_peer
+            rows = []
+            for seed in args.seeds:
+                cfg = replace(base, frames=args.frames, seed=seed)
+                folder = Path(tmp) / f"{name.replace(' ', '_')}_{seed}"
+                r = run_seed(cfg, folder, with_peer)
+                rows.append(r)
+                print(
+                    f"{name:20s} seed {seed}: rmse {_f(r['tip_rmse_mm'])} mm, "
+                    f"median {_f(r['median_ms'], '.2f')} ms",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            rmses = [r["tip_rmse_mm"] for r in rows if r["tip_rmse_mm"] is not None]
+            mean = {
+                k: float(np.mean([r[k] for r in rows if r[k] is not None]))
+                if any(r[k] is not None for r in rows)
+                else None
+                for k in ("tip_rmse_mm", "tip_p95_mm", "tip_max_mm", "median_ms", "peer_median_ms")
+            }
+            mean["invisible_tracked"] = int(sum(r["invisible_tracked"] for r in rows))
+            entry = {
+                "seeds": rows,
+                "mean": mean,
+                "targets": {
+                    "tip_rmse_mm_max": rmse_max,
+                    "median_ms_max": ms_max,
+                    "rmse_met_every_seed": bool(rmses) and max(rmses) <= rmse_max,
+                    "time_met_every_seed": all(r["median_ms"] <= ms_max for r in rows),
+                    "invisible_never_tracked": mean["invisible_tracked"] == 0,
+                },
+            }
+            out["configurations"][name] = entry
+            lines = [
+                f"\n**{name}** (targets: tip RMSE <= {rmse_max} mm, median <= {ms_max} ms)\n",
+                "| seed | tip RMSE mm | p95 mm | max mm | tracked/predicted/lost "
+                "| invisible reported tracked | median ms/frame | peer cv2.HoughLines ms "
+                "| peer / navapp |",
+                "|---|---|---|---|---|---|---|---|---|",
+            ]
+            for r in rows:
+                c = r["status_counts"]
+                ratio = (
+                    r["peer_median_ms"] / r["median_ms"]
+                    if r["peer_median_ms"] is not None
+                    else None
+                )
+                lines.append(
+                    f"| {r['seed']} | {_f(r['tip_rmse_mm'])} | {_f(r['tip_p95_mm'])} "
+                    f"| {_f(r['tip_max_mm'])} | {c.get('tracked', 0)}/{c.get('predicted', 0)}/"
+                    f"{c.get('lost', 0)} | {r['invisible_tracked']}/{r['invisible_frames']} "
+                    f"| {_f(r['median_ms'], '.2f')} | {_f(r['peer_median_ms'], '.2f')} "
+                    f"| {_f(ratio, '.1f')}{'x' if ratio is not None else ''} |"
+                )
+            m_ratio = (
+                mean["peer_median_ms"] / mean["median_ms"]
+                if mean["peer_median_ms"] is not None
+                else None
+            )
+            lines.append(
+                f"| mean | {_f(mean['tip_rmse_mm'])} | {_f(mean['tip_p95_mm'])} "
+                f"| {_f(mean['tip_max_mm'])} | | {mean['invisible_tracked']} (sum) "
+                f"| {_f(mean['median_ms'], '.2f')} | {_f(mean['peer_median_ms'], '.2f')} "
+                f"| {_f(m_ratio, '.1f')}{'x' if m_ratio is not None else ''} |"
+            )
+            t = entry["targets"]
+            lines.append(
+                f"\nRMSE target on every seed: {'met' if t['rmse_met_every_seed'] else 'NOT met'}; "
+                f"time target on every seed: {'met' if t['time_met_every_seed'] else 'NOT met'}; "
+                f"invisible frames never tracked: "
+                f"{'met' if t['invisible_never_tracked'] else 'NOT met'}"
+            )
+            tables.append("\n".join(lines))
+    runtime = time.perf_counter() - started
+    out["machine"]["load_average_at_end"] = list(os.getloadavg())
+    out["runtime_s"] = runtime
+    print(
+        f"\nTracker over seeds {args.seeds}, {args.frames} frames per sequence, 576x584 at "
+        f"0.352 mm, one core ({os.cpu_count()} CPUs, load average "
+        f"{out['machine']['load_average_at_start'][0]:.1f} at start, "
+        f"{out['machine']['load_average_at_end'][0]:.1f} at end; runtime {runtime:.0f} s)"
+    )
+    for t in tables:
+        print(t)
+    out_path = Path(args.out)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"\nwrote {out_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
