@@ -195,8 +195,17 @@ class ArcShape:
         practice; the internal model is in mm and does not need it).
         """
         if kind == "line":
-            pts = geometry.plane_to_pixel(self.points_plane(ref, [0.0, 10.0]))
-            return NeedleModel("line", line_normal_form(pts[0], pts[1]))
+            # the points at arc lengths 0 and 10 mm, in pixels (scalar arithmetic)
+            c, sn = math.cos(self.phi), math.sin(self.phi)
+            tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+            sr, sc = geometry.pixel_spacing
+            u0 = float(ref.point[0]) - self.e * ty
+            v0 = float(ref.point[1]) + self.e * tx
+            du = 10.0 * (c * tx - sn * ty)
+            dv = 10.0 * (c * ty + sn * tx)
+            p1 = (u0 / sc, v0 / sr)
+            p2 = ((u0 + du) / sc, (v0 + dv) / sr)
+            return NeedleModel("line", line_normal_form(p1, p2))
         p0, _t, n = self.start_local()
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
         centre_local = p0 + n / k
@@ -210,9 +219,8 @@ def line_normal_form(p1, p2) -> tuple[float, float]:
 
     ``col cos(theta) + row sin(theta) = rho`` with theta in [0, 180) degrees.
     """
-    p1 = np.asarray(p1, dtype=np.float64)
-    d = np.asarray(p2, dtype=np.float64) - p1
-    theta = np.arctan2(d[1], d[0]) + np.pi / 2.0
-    theta = np.mod(theta, np.pi)
-    rho = p1[0] * np.cos(theta) + p1[1] * np.sin(theta)
-    return float(rho), float(np.degrees(theta))
+    x1, y1 = float(p1[0]), float(p1[1])
+    theta = math.atan2(float(p2[1]) - y1, float(p2[0]) - x1) + math.pi / 2.0
+    theta = theta % math.pi
+    rho = x1 * math.cos(theta) + y1 * math.sin(theta)
+    return float(rho), math.degrees(theta)

@@ -45,23 +45,32 @@ def _parabolic_offset(left: float, centre: float, right: float) -> float:
     den = left - 2.0 * centre + right
     if den >= 0.0:  # not a maximum
         return 0.0
-    return float(np.clip(0.5 * (left - right) / den, -0.5, 0.5))
+    return min(max(float(0.5 * (left - right) / den), -0.5), 0.5)
 
 
 def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], float]:
     """Index of the accumulator's maximum, its sub-bin refinement per axis, and its value."""
-    idx = np.unravel_index(int(np.argmax(acc)), acc.shape)
+    flat_i = int(np.argmax(acc))
+    idx = np.unravel_index(flat_i, acc.shape)
+    flat = acc.reshape(-1)
+    centre = float(flat[flat_i])
     refined = []
+    stride = 1
+    strides = []
+    for n in reversed(acc.shape):
+        strides.append(stride)
+        stride *= n
+    strides.reverse()
     for axis, i in enumerate(idx):
+        i = int(i)
         if 0 < i < acc.shape[axis] - 1:
-            lo = list(idx)
-            hi = list(idx)
-            lo[axis] -= 1
-            hi[axis] += 1
-            refined.append(i + _parabolic_offset(acc[tuple(lo)], acc[idx], acc[tuple(hi)]))
+            st = strides[axis]
+            refined.append(
+                i + _parabolic_offset(float(flat[flat_i - st]), centre, float(flat[flat_i + st]))
+            )
         else:
             refined.append(float(i))
-    return tuple(int(i) for i in idx), tuple(refined), float(acc[idx])
+    return tuple(int(i) for i in idx), tuple(refined), centre
 
 
 @dataclass(frozen=True)

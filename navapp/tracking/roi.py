@@ -170,8 +170,10 @@ def straighten_band(
     tang = shape.tangents_plane(reference, s)
     normal = np.column_stack([-tang[:, 1], tang[:, 0]])
     sr, sc = geometry.pixel_spacing
-    cols = (centre[:, 0:1] + y[None, :] * normal[:, 0:1]) / sc
-    rows = (centre[:, 1:2] + y[None, :] * normal[:, 1:2]) / sr
+    # float32 from the start: the maps are float32 for cv2.remap anyway
+    y32 = y.astype(np.float32)[None, :]
+    cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (normal[:, 0:1] / sc).astype(np.float32)
+    rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (normal[:, 1:2] / sr).astype(np.float32)
     # the samples of a row lie on a segment: its two ends bound them all
     ends_c, ends_r = cols[:, [0, -1]], rows[:, [0, -1]]
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
@@ -194,8 +196,8 @@ def straighten_band(
         s,
         y,
         widths,
-        cols.astype(np.float32),
-        rows.astype(np.float32),
+        cols,
+        rows,
         inside,
         all_inside,
     )

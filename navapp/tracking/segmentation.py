@@ -23,6 +23,7 @@ Both steps are invariant to an affine change of the image values (``a * I + b``,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -132,7 +133,7 @@ def valley_darkness(
     else:
         lo, hi = value_range
     span = float(hi - lo)
-    if not np.isfinite(span) or span <= 1e-12 * max(abs(float(hi)), 1.0):
+    if not math.isfinite(span) or span <= 1e-12 * max(abs(float(hi)), 1.0):
         zeros = np.zeros_like(img)
         return (zeros, zeros.copy(), img) if with_sides else zeros
     k = max(int(offset_px), 1)
