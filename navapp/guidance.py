@@ -55,6 +55,8 @@ from navapp.tracking import NeedleTracker, TrackerConfig, TrackResult, TrackStat
 
 __all__ = [
     "NEEDLE_TIP_DEVICE",
+    "OVERLAY_NEEDLE",
+    "OVERLAY_TIP",
     "GuidanceConfig",
     "GuidanceLoop",
     "GuidanceUpdate",

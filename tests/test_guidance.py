@@ -16,6 +16,7 @@ import pytest
 from navapp.geometry import make_rigid, matrix_lps_to_ras, orthonormal_frame
 from navapp.guidance import (
     NEEDLE_TIP_DEVICE,
+    OVERLAY_NEEDLE,
     GuidanceConfig,
     GuidanceLoop,
     GuidePose,
@@ -23,6 +24,7 @@ from navapp.guidance import (
     needle_pose_matrix,
     scan_plane_along,
     simulated_scanner_tracker_config,
+    tracking_overlay,
 )
 from navapp.igtl.messages import StringMessage, TransformMessage
 from navapp.imaging.phantom import make_phantom
@@ -144,6 +146,24 @@ def test_step_on_a_painted_frame_tracks_the_tip(phantom):
             assert np.linalg.norm(pts[0] - entry) < 1.0
     assert len(errors) >= 25
     assert max(errors) <= TIP_BOUND_MM
+    # The drawn overlay: the frame in grey, the tracked needle in orange up to the tip.
+    rgb = tracking_overlay(update.frame, update)
+    assert rgb.shape == (*plane.shape, 3) and rgb.dtype == np.uint8
+    # grey pixels have R == G == B; the orange needle R well above B (antialiased line)
+    orange = (rgb[..., 0].astype(int) - rgb[..., 2]) > 60
+    assert OVERLAY_NEEDLE[0] - OVERLAY_NEEDLE[2] > 200
+    rows, cols = np.nonzero(orange)
+    on_needle, _ = plane.patient_to_pixel(update.needle_points_lps)
+    assert orange.sum() > 20
+    assert cols.max() <= on_needle[-1, 0] + 1 and cols.min() >= on_needle[0, 0] - 1
+    assert np.all(np.abs(rows - on_needle[-1, 1]) <= 1.5)
+    plain = tracking_overlay(update.frame, None)
+    assert np.all(plain[..., 0] == plain[..., 1])
+    # The guide moves 5 mm: a new insertion, a new tracker.
+    moved = entry + np.array([5.0, 0.0, 0.0])
+    tracker.update_robot(_pose(moved + 10.0 * d, d), 10.0, time_s=100.0)
+    again = tracker.step(Frame(reslice(phantom, plane), plane, 99, 100.0))
+    assert again.insertion == 2 and np.allclose(again.guide.entry_lps, moved)
 
 
 # ------------------------------------------------------------ the loop on sockets
@@ -243,6 +263,7 @@ def test_loop_on_loopback_tracks_the_virtual_needle_and_reports_npos(phantom, no
     assert npos and len(npos) == len(reported)
     assert len(npos) <= started.duration_s / 0.3 + 2
     assert all(r.sent and r.accepted for r in reported)
+    assert all(u.status is TrackStatus.TRACKED for u in updates if u.reports)
     assert any(r.to == "scanner" and r.sent for u in updates for r in u.reports)
     # Nothing but position polls and NPOS reached the robot while tracking: no motion command.
     for m in during:
