@@ -385,7 +385,9 @@ class Session:
         return self._values["tracking"]
 
     def add_tracking_result(self, result) -> None:
-        """Append a tracking result (the tracker's frozen result type)."""
+        """Append a tracking result (the tracker's frozen result type, or a live
+        :class:`navapp.guidance.GuidanceUpdate`: both have ``status``, ``tip_lps``,
+        ``direction_lps`` and ``time_ms``)."""
         self._tracking.append(result)
         self._set("tracking", tuple(self._tracking))
 

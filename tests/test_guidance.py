@@ -37,8 +37,10 @@ from navapp.tracking import TrackStatus
 from navapp.ui.app import demo_calibration_ras, demo_plan_lps
 
 #: Tracked frames must put the tip this close (mm) to the virtual robot's true tip.
-#: Measured on this loop (1 mm pixels, 1.2 mm needle, Rician noise sigma 40 on a
-#: ~700 signal): at most 0.45 mm over a 30 mm insertion; the bound allows one pixel.
+#: Measured on the loopback test below (1 mm pixels, 1.2 mm needle, Rician noise sigma
+#: 40 on a ~700 signal, 20 mm at 5 mm/s, 10 frames/s): median 0.09 mm, max 0.27 mm over
+#: three runs; 0.49 mm at most over a 30 mm insertion. The bound is one pixel. Without
+#: the simulated void's tip offset (simulated_scanner_tracker_config) the error is 2.6 mm.
 TIP_BOUND_MM = 1.0
 
 
