@@ -87,7 +87,8 @@ class TrackerConfig:
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
         well before the image moves the tip), min_visibility (signal needed beside
         the needle for its end to be visible).
-    Band sampling: band_step_s_mm (row spacing along the needle).
+    Band sampling: band_step_s_mm (row spacing along the needle of the detection
+        band), tip_step_s_mm (row spacing of the short band read for the tip profile).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
     Status: lost_after_missed (consecutive frames without detection before ``lost``).
     Recovery: reinit_after consecutive, mutually consistent detections (or image tip
@@ -132,7 +133,8 @@ class TrackerConfig:
     end_search_mm: float = 8.0
     void_tip_offset_mm: float = 0.0
     sigma_end_floor_mm: float = 0.4
-    band_step_s_mm: float = 0.352
+    band_step_s_mm: float = 0.704
+    tip_step_s_mm: float = 0.352
     end_confirm_mm: float = 1.5
     edge_refine: bool = True
     edge_search_mm: float = 5.0
@@ -166,6 +168,7 @@ class Detection:
     level: DarknessLevel
     strip_range: tuple[float, float]
     lateral: np.ndarray
+    pixels: np.ndarray | None = None
 
 
 def _geometry_key(g: PlaneGeometry) -> tuple:
@@ -430,7 +433,8 @@ class NeedleTracker:
         )
         if band is None:
             return None
-        strip = band.sample(frame.pixels)
+        pixels = np.ascontiguousarray(frame.pixels, dtype=np.float32)
+        strip = band.sample(pixels)
         floor, top = (float(v) for v in percentiles(strip[::3, ::3], (1.0, 99.0)))
         k = max(1, round(c.valley_offset_mm / step))
         response = valley_darkness(
@@ -476,7 +480,7 @@ class NeedleTracker:
             return None
         if c.edge_refine:
             fit = self._refine_on_edges(fit, band, strip, s_tip) or fit
-        return self._quality(fit, band, response, level, s_tip, strip, (floor, top))
+        return self._quality(fit, band, response, level, s_tip, strip, (floor, top), pixels)
 
     def _refine_on_edges(self, fit, band: StraightBand, strip: np.ndarray, s_tip: float):
         """Refit on the void's centre taken half-way between its two edges, row by row.
@@ -625,7 +629,7 @@ class NeedleTracker:
         return v
 
     def _quality(
-        self, fit, band: StraightBand, response, level, s_tip, strip, strip_range
+        self, fit, band: StraightBand, response, level, s_tip, strip, strip_range, pixels=None
     ) -> Detection | None:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
@@ -668,31 +672,51 @@ class NeedleTracker:
         floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
         cov[np.diag_indices(3)] += floor
         return Detection(
-            fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit
+            fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit, pixels
         )
 
     # ------------------------------------------------------------------- tip
     def _tip_profile(self, det: Detection, s_expected: float):
-        """Intensity profile along the detection around ``s_expected``, from the band.
+        """Intensity profile along the detection around ``s_expected``.
 
+        Read from a short band around the expected tip along the same curve as the
+        detection band, rows every ``tip_step_s_mm`` (the detection band's rows may
+        be coarser: the shape varies slowly along the needle, its end does not).
         Returns arc lengths (M,) mm and the intensity (M,) (mean of three samples
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
         signal (a void there could not be seen).
         """
         c = self.config
         band = det.band
-        rows = (band.s >= s_expected - c.end_search_mm - 4.0) & (
-            band.s <= s_expected + c.end_search_mm + 4.0
-        )
         step = band.step_y
+        lo = max(s_expected - c.end_search_mm - 4.0, float(band.s[0]))
+        hi = min(s_expected + c.end_search_mm + 4.0, float(band.s[-1]))
+        ds = c.tip_step_s_mm
+        s0 = float(band.s[0])
+        k0 = math.ceil((lo - s0) / ds - 1e-9)
+        k1 = math.floor((hi - s0) / ds + 1e-9)
+        tip_band = straighten_band(
+            band.geometry,
+            band.reference,
+            band.shape,
+            s0 + k0 * ds,
+            s0 + k1 * ds,
+            lambda s: np.zeros(np.shape(s)),
+            c.valley_offset_mm + 2.0 * step,
+            step,
+            ds,
+        )
+        if tip_band is None:
+            return np.zeros(0), np.zeros(0)
+        strip = tip_band.sample(det.pixels)
         lateral = [-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm]
-        grid = self._along(band, det.strip, det.lateral, lateral, rows)
+        grid = self._along(tip_band, strip, tip_band.lateral_of(det.shape), lateral)
         centre = grid[:, 1:4].mean(axis=1)
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
         centre[~(visibility >= c.min_visibility)] = np.nan
-        return band.s[rows], centre
+        return tip_band.s, centre
 
     def _artifact_end(self, det: Detection, s_expected: float):
         """The void's end near ``s_expected`` along the detection; None if unseen."""
