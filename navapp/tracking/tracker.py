@@ -497,7 +497,7 @@ class NeedleTracker:
         rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
         # about one row per millimetre: neighbouring rows are not independent
         thin = np.zeros_like(rows)
-        thin[:: max(1, math.ceil(1.0 / band.step_s - 1e-9))] = True
+        thin[:: max(1, round(1.0 / band.step_s))] = True
         rows &= thin
         y_fit = band.lateral_of(fit.shape)
         prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
