@@ -87,11 +87,17 @@ def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot):
     qtbot.waitUntil(lambda: not thread.is_alive(), timeout=25000)
     assert arrival and arrival[0].accepted
     needle = robot.needle()
-    guide = np.eye(4)
-    guide[:3, 3], guide[:3, 2] = needle.guide_exit_lps, needle.direction_lps
-    guide[:3, 0] = np.cross([0.0, 1.0, 0.0], needle.direction_lps)
-    guide[:3, 0] /= np.linalg.norm(guide[:3, 0])
-    assert w.links.scanner.send_plane_along_needle(guide, 70.0)
+    qtbot.waitUntil(
+        lambda: (
+            w.session.robot_position_lps is not None
+            and np.linalg.norm(w.session.robot_position_lps[:3, 3] - needle.tip_lps) < 0.1
+        ),
+        timeout=5000,
+    )
+    sent_planes = []
+    w.links.scanner.link.add_log_listener(lambda kind, text: sent_planes.append(text))
+    w.navigation_tab.tracking.plane_button.click()  # PLANE_0 along the robot's needle
+    assert any("PLANE_0" in text for text in sent_planes)
     w.links.scanner.start_sequence()
 
     navapp_sent_before = len(robot.received())

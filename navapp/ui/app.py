@@ -144,8 +144,6 @@ class Demo:
     """
 
     STEP_TIMEOUT_S = 15.0
-    #: The scan plane runs this far past the planned path's length (mm).
-    PLANE_MARGIN_MM = 20.0
 
     def __init__(self, window, on_finished=None, scanner: bool = True, insertion: bool = False):
         from PySide6.QtCore import QTimer
@@ -372,9 +370,7 @@ class Demo:
 
     def _image_needle_plane(self) -> None:
         w = self.window
-        guide = w._guide_pose_lps()
-        length = w.session.plan.length_mm + self.PLANE_MARGIN_MM
-        w.links.scanner.send_plane_along_needle(guide, length)
+        w.navigation_tab.tracking.plane_button.click()  # PLANE_0 along the robot's needle
         self.notes.append("scanner: imaging the plane of the robot's needle axis")
         if not w.start_tracking():
             self.notes.append("live tracking could not start")

@@ -466,6 +466,19 @@ class MainWindow(QMainWindow):
         """Start live needle tracking on the scanner's frames (Navigation tab)."""
         return self.links.tracking.start()
 
+    #: The scan plane along the needle runs this far past the planned path (or 60 mm) long.
+    NEEDLE_PLANE_MARGIN_MM = 20.0
+
+    def send_plane_along_needle(self) -> bool:
+        """PLANE_0 through the robot's needle axis (its reported pose moved back by the depth)."""
+        guide = self._guide_pose_lps()
+        if guide is None:
+            self.show_error("Scan plane", "The robot has not reported its position yet.")
+            return False
+        plan = self.session.plan
+        length = (plan.length_mm if plan is not None else 40.0) + self.NEEDLE_PLANE_MARGIN_MM
+        return self.links.scanner.send_plane_along_needle(guide, length)
+
     def show_tracking_panel(self) -> None:
         """The Navigation tab, scrolled to its live tracking panel."""
         self.tabs.setCurrentIndex(1)

@@ -211,6 +211,9 @@ class MainTab(QWidget):
 class TrackingPanel(QGroupBox):
     """Live needle tracking: start / stop, status counts, tip, distance to target, time."""
 
+    #: Side (pixels) of the live frame thumbnail.
+    IMAGE_SIZE = 170
+
     def __init__(self, window: MainWindow) -> None:
         super().__init__("Live tracking (scanner frames)")
         self.window = window
@@ -221,6 +224,10 @@ class TrackingPanel(QGroupBox):
             " robot (NPOS) and the scanner; tracking never moves the robot"
         )
         self.state_label = QLabel("stopped")
+        self.plane_button = QPushButton("Scan plane along the needle")
+        self.plane_button.setToolTip(
+            "PLANE_0 through the robot's needle axis (from its reported pose and depth)"
+        )
         self.follow_tip = QCheckBox("Slices follow the tracked tip")
         self.follow_tip.setChecked(True)
         self.counts_label = QLabel("-")
@@ -232,11 +239,12 @@ class TrackingPanel(QGroupBox):
         #: The latest tracked frame with the tracked needle drawn on it.
         self.live_image = QLabel("no frame tracked yet")
         self.live_image.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        self.live_image.setMinimumHeight(120)
+        self.live_image.setFixedHeight(self.IMAGE_SIZE + 8)
         self.live_image.setToolTip("Latest real-time frame: tracked needle orange, tip magenta")
         grid.addWidget(self.toggle_button, 0, 0)
         grid.addWidget(self.state_label, 0, 1)
-        grid.addWidget(self.follow_tip, 1, 0, 1, 2)
+        grid.addWidget(self.plane_button, 1, 0)
+        grid.addWidget(self.follow_tip, 1, 1)
         for row, (label, widget) in enumerate(
             (
                 ("Frames", self.counts_label),
@@ -251,8 +259,7 @@ class TrackingPanel(QGroupBox):
             grid.addWidget(widget, row, 1)
         grid.addWidget(self.live_image, 7, 0, 1, 2)
         self.toggle_button.clicked.connect(lambda: window.links.tracking.toggle())
-
-    IMAGE_SIZE = 240
+        self.plane_button.clicked.connect(lambda: window.send_plane_along_needle())
 
     def _show_frame(self, update) -> None:
         from PySide6.QtGui import QImage, QPixmap
