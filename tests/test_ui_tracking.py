@@ -22,7 +22,7 @@ except Exception as exc:  # pragma: no cover - machines without libOSMesa
     pytest.skip(f"offscreen rendering unavailable: {exc}", allow_module_level=True)
 
 from navapp.geometry import lps_to_ras
-from navapp.guidance import GuidanceUpdate
+from navapp.guidance import GuidanceUpdate, LiveTracker
 from navapp.robot.link import RobotLink
 from navapp.tracking import TrackStatus
 from navapp.ui.app import demo_calibration_ras, demo_plan_lps
@@ -51,8 +51,16 @@ def test_start_tracking_needs_both_links(window, monkeypatch):
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot):
+def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot, monkeypatch):
     w = window
+    stepped_on = set()
+    original_step = LiveTracker.step
+
+    def recording_step(self, frame, skipped_frames=0):
+        stepped_on.add(threading.current_thread().name)
+        return original_step(self, frame, skipped_frames)
+
+    monkeypatch.setattr(LiveTracker, "step", recording_step)
     w.load_demo_volume()
     qtbot.waitUntil(lambda: w.session.volume is not None, timeout=30000)
     target, entry = demo_plan_lps(w.session.volume)
@@ -146,6 +154,8 @@ def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot):
     # Slices follow the tracked tip.
     np.testing.assert_allclose(w.session.slice_point_lps, latest.tip_lps)
 
+    # The tracker ran on the tracking thread only, never on the GUI thread.
+    assert stepped_on == {"tracking"}
     panel.toggle_button.click()
     assert not w.links.tracking.running
     assert not any(t.name == "tracking" and t.is_alive() for t in threading.enumerate())
