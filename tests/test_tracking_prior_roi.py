@@ -131,3 +131,29 @@ def test_band_inside_flags_match_the_sampling_maps(entry):
     assert band.all_inside == bool(explicit.all())
     assert band.all_inside == (entry == (40.0, 40.0))
     assert np.array_equal(band.band_mask(), band.band_mask() & explicit)
+
+
+@pytest.mark.parametrize("entry", [(40.0, 40.0), (1.0, 30.0)])
+def test_sample_across_equals_sampling_the_whole_band(entry):
+    """The tip profile's sparse read gives the band's values, interpolated across columns."""
+    from navapp.tracking.roi import sample_across
+    from navapp.tracking.tracker import NeedleTracker
+
+    rng = np.random.default_rng(3)
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 160, 200)
+    image = rng.normal(100.0, 20.0, (160, 200)).astype(np.float32)
+    ref = Reference(np.array(entry), normalize([0.8, 0.6])[:2])
+    shape = ArcShape(0.0, 0.0, 1.0 / 150.0)
+    other = ArcShape(0.4, math.radians(1.5), 1.0 / 140.0)
+    step, n_half = 0.5, 8
+    band = straighten_band(g, ref, shape, 5.0, 30.0, lambda s: np.zeros(np.shape(s)), 4.0, step)
+    assert len(band.y) == 2 * n_half + 1
+    offsets = np.array([-3.0, -0.5, 0.0, 0.5, 3.0])
+    lateral = band.lateral_of(other)
+    expected = NeedleTracker._along(band, band.sample(image), lateral, offsets)
+    got = sample_across(
+        image, g, ref, shape, band.s, lateral[:, None] + offsets[None, :], step, n_half
+    )
+    assert np.array_equal(np.isnan(got), np.isnan(expected))
+    assert np.allclose(got, expected, equal_nan=True, rtol=0, atol=1e-9)
+    assert np.isfinite(got).sum() > got.size // 2

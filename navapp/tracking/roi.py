@@ -25,7 +25,7 @@ import numpy as np
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 
-__all__ = ["StraightBand", "band_half_width", "straighten_band"]
+__all__ = ["StraightBand", "band_half_width", "lateral_offset", "sample_across", "straighten_band"]
 
 
 def band_half_width(
@@ -129,15 +129,68 @@ class StraightBand:
         to the row's normal line, which is exact for equal shapes and good to second
         order in the difference of direction.
         """
-        pts = other.points_local(self.s)
         centre, tang = self.centre_local
-        d = pts - centre
-        along = np.sum(d * tang, axis=1)
-        across = d[:, 1] * tang[:, 0] - d[:, 0] * tang[:, 1]
-        # slide along ``other`` by -along to come back onto the row's normal line
-        t_other = other.tangents_local(self.s)
-        cross = t_other[:, 1] * tang[:, 0] - t_other[:, 0] * tang[:, 1]
-        return across - along * cross
+        return lateral_offset(centre, tang, other, self.s)
+
+
+def lateral_offset(
+    centre: np.ndarray, tangent: np.ndarray, other: ArcShape, s: np.ndarray
+) -> np.ndarray:
+    """(R,) lateral offset (mm) of ``other`` from a curve's points ``centre`` (R, 2) with
+    unit ``tangent`` (R, 2) (reference coordinates) at arc lengths ``s`` (R,).
+
+    See :meth:`StraightBand.lateral_of`.
+    """
+    pts = other.points_local(s)
+    d = pts - centre
+    along = np.sum(d * tangent, axis=1)
+    across = d[:, 1] * tangent[:, 0] - d[:, 0] * tangent[:, 1]
+    # slide along ``other`` by -along to come back onto the row's normal line
+    t_other = other.tangents_local(s)
+    cross = t_other[:, 1] * tangent[:, 0] - t_other[:, 0] * tangent[:, 1]
+    return across - along * cross
+
+
+def sample_across(
+    image: np.ndarray,
+    geometry: PlaneGeometry,
+    reference: Reference,
+    shape: ArcShape,
+    s: np.ndarray,
+    lateral: np.ndarray,
+    step_mm: float,
+    n_half: int,
+) -> np.ndarray:
+    """What a band along ``shape`` would give, read only where needed.
+
+    The band (:func:`straighten_band`) has rows at arc lengths ``s`` (R,) and columns
+    ``k step_mm`` for ``|k| <= n_half``; this returns its values at the fractional
+    lateral positions ``lateral`` (R, K) mm, linearly interpolated across its columns
+    (exactly as :meth:`StraightBand.sample` then interpolating the strip's columns),
+    sampling only the two columns around each position. NaN outside the band's
+    columns or the frame. ``image`` (h, w) float32 contiguous.
+    """
+    centre = shape.points_plane(reference, s)
+    tang = shape.tangents_plane(reference, s)
+    pos = (lateral + n_half * step_mm) / step_mm
+    c0f = np.floor(pos)
+    ok = (c0f >= 0) & (c0f < 2 * n_half)
+    f = pos - c0f
+    k = np.clip(c0f, 0, 2 * n_half - 1) - n_half
+    y = np.concatenate([k * step_mm, (k + 1) * step_mm], axis=1)
+    y32 = y.astype(np.float32)
+    sr, sc = geometry.pixel_spacing
+    cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(np.float32)
+    rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(np.float32)
+    vals = cv2.remap(image, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    n = lateral.shape[1]
+    v = vals[:, :n] * (1.0 - f) + vals[:, n:] * f
+    inside = (
+        (cols >= 0) & (cols <= geometry.columns - 1) & (rows >= 0) & (rows <= geometry.rows - 1)
+    )
+    ok &= inside[:, :n] & inside[:, n:]
+    v[~ok] = np.nan
+    return v
 
 
 def straighten_band(

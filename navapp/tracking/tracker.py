@@ -44,7 +44,13 @@ from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_ar
 from navapp.tracking.kalman import CHI2_999, KalmanFilter
 from navapp.tracking.prior import PlanePrior, project_kinematics
 from navapp.tracking.result import TipSource, TrackResult, TrackStatus
-from navapp.tracking.roi import StraightBand, band_half_width, straighten_band
+from navapp.tracking.roi import (
+    StraightBand,
+    band_half_width,
+    lateral_offset,
+    sample_across,
+    straighten_band,
+)
 from navapp.tracking.segmentation import (
     DarknessLevel,
     darkness_level,
@@ -695,28 +701,32 @@ class NeedleTracker:
         s0 = float(band.s[0])
         k0 = math.ceil((lo - s0) / ds - 1e-9)
         k1 = math.floor((hi - s0) / ds + 1e-9)
-        tip_band = straighten_band(
+        s_start, s_stop = s0 + k0 * ds, s0 + k1 * ds
+        if s_stop - s_start < 2 * ds:
+            return np.zeros(0), np.zeros(0)
+        # the rows and columns of a narrow band along the detection band's curve
+        s = np.arange(s_start, s_stop + 0.5 * ds, ds)
+        n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
+        base = band.shape
+        centre_l, tang_l = base.points_local(s), base.tangents_local(s)
+        y_det = lateral_offset(centre_l, tang_l, det.shape, s)
+        offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
+        grid = sample_across(
+            det.pixels,
             band.geometry,
             band.reference,
-            band.shape,
-            s0 + k0 * ds,
-            s0 + k1 * ds,
-            lambda s: np.zeros(np.shape(s)),
-            c.valley_offset_mm + 2.0 * step,
+            base,
+            s,
+            y_det[:, None] + offsets[None, :],
             step,
-            ds,
+            n_half,
         )
-        if tip_band is None:
-            return np.zeros(0), np.zeros(0)
-        strip = tip_band.sample(det.pixels)
-        lateral = [-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm]
-        grid = self._along(tip_band, strip, tip_band.lateral_of(det.shape), lateral)
         centre = grid[:, 1:4].mean(axis=1)
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
         centre[~(visibility >= c.min_visibility)] = np.nan
-        return tip_band.s, centre
+        return s, centre
 
     def _artifact_end(self, det: Detection, s_expected: float):
         """The void's end near ``s_expected`` along the detection; None if unseen."""
