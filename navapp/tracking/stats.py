@@ -30,12 +30,18 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     n = a.size
     if n == 0:
         raise ValueError("percentiles of an empty array")
-    pos = np.asarray(qs, dtype=np.float64) * ((n - 1) / 100.0)
-    lo = np.floor(pos).astype(np.intp)
-    hi = np.minimum(lo + 1, n - 1)
-    kth = sorted({*lo.tolist(), *hi.tolist()})
-    part = np.partition(a, kth).astype(np.float64, copy=False)
-    return _lerp(part[lo], part[hi], pos - lo)
+    ranks = []
+    for q in qs:
+        pos = float(q) * (n - 1) / 100.0
+        lo = min(int(pos), n - 1)
+        ranks.append((lo, min(lo + 1, n - 1), pos - lo))
+    part = np.partition(a, sorted({r for lo, hi, _ in ranks for r in (lo, hi)}))
+    out = []
+    for lo, hi, t in ranks:
+        x0, x1 = float(part[lo]), float(part[hi])
+        d = x1 - x0
+        out.append(x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t)
+    return np.array(out)
 
 
 def median_rows(values: np.ndarray) -> np.ndarray:
