@@ -128,10 +128,15 @@ class KalmanFilter:
         pht = P @ H.T
         S = H @ pht + R
         y = z - H @ x
-        try:
-            s_inv = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            return GatedUpdate(False, float("inf"), g)
+        if S.shape == (1, 1):
+            if not S[0, 0] > 0.0:
+                return GatedUpdate(False, float("inf"), g)
+            s_inv = 1.0 / S
+        else:
+            try:
+                s_inv = np.linalg.inv(S)
+            except np.linalg.LinAlgError:
+                return GatedUpdate(False, float("inf"), g)
         d2 = float(y @ s_inv @ y)
         if not np.isfinite(d2) or d2 > g:
             return GatedUpdate(False, d2, g)
