@@ -548,7 +548,7 @@ class NeedleTracker:
         if good.sum() < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
-        local = band.to_local(rows_idx[good].astype(np.float64), cols)
+        local = band.to_local(rows_idx[good], cols)
         weights = np.ones(int(good.sum()))
         return fit_arc(
             local,
