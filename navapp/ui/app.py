@@ -6,7 +6,8 @@
   scanner on loopback, connect, place a sample target and entry, bring the robot
   to TARGETING with a calibration and send the plan (the robot's verdict shows).
   The navigation never sends MOVE_TO_TARGET: moving stays the user's decision.
-  With ``insertion`` (``navapp --demo``) the live guidance loop follows: a
+  With ``insertion`` (``navapp --demo`` with no display, or with ``--screenshot``:
+  runs where nobody is there to click) the live guidance loop follows: a
   *simulated operator* standing in for the person at the robot (its own console
   connection to the virtual robot, not the navigation's link, labelled in the log)
   moves the robot to the target and inserts the needle with the virtual robot's
@@ -523,7 +524,10 @@ def run_gui(
                 window.close()
                 app.quit()
 
-        runner = Demo(window, finished, insertion=True)
+        # The scripted operator (move + insert) runs only when nobody is there to click:
+        # in an interactive window the user moves the robot (Robot Controller tab, with
+        # confirmation) and inserts (Simulated tab) themselves.
+        runner = Demo(window, finished, insertion=headless or screenshot is not None)
         window.demo = runner
         QTimer.singleShot(0, runner.start)
         if headless:
