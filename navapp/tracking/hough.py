@@ -22,6 +22,7 @@ shape comes from :func:`fit_arc`, a weighted Gauss-Newton refit on the inliers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -355,11 +356,14 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
 def _solve_small(a: np.ndarray, b: np.ndarray | None) -> np.ndarray | None:
     """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular."""
     if a.shape == (2, 2):
-        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-        if not np.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a[0, 0] * a[1, 1]):
+        a00, a01, a10, a11 = (float(v) for v in a.ravel())
+        det = a00 * a11 - a01 * a10
+        if not math.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a00 * a11):
             return None
-        inv = np.array([[a[1, 1], -a[0, 1]], [-a[1, 0], a[0, 0]]]) / det
-        return inv if b is None else inv @ b
+        if b is None:
+            return np.array([[a11 / det, -a01 / det], [-a10 / det, a00 / det]])
+        b0, b1 = float(b[0]), float(b[1])
+        return np.array([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det])
     try:
         return np.linalg.inv(a) if b is None else np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
