@@ -707,16 +707,9 @@ class ScannerLink:
 
     def wait_frame(self, timeout: float | None = None) -> Frame | None:
         """The oldest queued frame (removed), waiting up to ``timeout`` s; None on timeout."""
-        deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
-            while not self._frames:
-                if deadline is None:
-                    self._cond.wait()
-                    continue
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
+            if not self._cond.wait_for(lambda: self._frames, timeout):
+                return None
             return self._frames.popleft()
 
     def clear_frames(self) -> int:

@@ -168,19 +168,8 @@ class _Inbox:
         return item
 
     def wait(self, match, names, timeout: float | None) -> _Item | None:
-        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
         with self._cond:
-            while True:
-                item = self._take_matching(match, names)
-                if item is not None:
-                    return item
-                if deadline is None:
-                    self._cond.wait()
-                    continue
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
+            return self._cond.wait_for(lambda: self._take_matching(match, names), timeout)
 
     def clear(self, device_name: str | None) -> int:
         with self._cond:
@@ -896,20 +885,17 @@ class IgtlClient(_Endpoint):
                     target=self._run, name=f"igtl-{self.name}", daemon=True
                 )
                 self._thread.start()
-            deadline = None if timeout is None else time.monotonic() + timeout
-            while not self.is_connected:
-                if self._closing.is_set() or not self._thread.is_alive():
-                    return False  # closed from another thread, or gave up
-                if not self.reconnect and self._attempts >= 1 and self._conn is None:
-                    return False
-                if deadline is None:
-                    self._cond.wait()
-                    continue
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
-            return True
+            self._cond.wait_for(self._connected_or_given_up, timeout)
+            return self.is_connected
+
+    def _connected_or_given_up(self) -> bool:
+        """True once connected, closed from another thread, or out of attempts."""
+        return (
+            self.is_connected
+            or self._closing.is_set()
+            or not self._thread.is_alive()
+            or (not self.reconnect and self._attempts >= 1 and self._conn is None)
+        )
 
     def close(self, timeout: float = 5.0) -> None:
         """Disconnect, stop reconnecting and join the thread."""

@@ -464,14 +464,8 @@ class RobotLink:
         poll = StringMessage(CURRENT_POSITION, CURRENT_POSITION, timestamp=self._wall())
         if not self._send(poll, log_it=False):
             return self._not_connected("CURRENT_POSITION", "", log_it=False)
-        deadline = time.monotonic() + wait
         with self._position_event:
-            while self._position_seq == seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self._position_event.wait(remaining)
-            got = self._position_seq != seq
+            got = self._position_event.wait_for(lambda: self._position_seq != seq, wait)
         elapsed = self._clock() - t0
         if not got:
             outcome = CommandOutcome(
