@@ -16,15 +16,11 @@ tests skip with the reason when g++ or the library is missing.
 from __future__ import annotations
 
 import re
-import shutil
-import socket
-import subprocess
-import threading
 import time
 
 import numpy as np
 import pytest
-from igtl_peers.peers import build, image_dir
+from igtl_peers.peers import Program, build, free_port, image_dir
 
 from navapp.geometry import PlaneGeometry, lps_to_ras, matrix_lps_to_ras, orthonormal_frame
 from navapp.igtl import (
@@ -40,51 +36,6 @@ from navapp.igtl import (
 pytestmark = pytest.mark.interop
 
 TIMEOUT = 10.0
-
-
-class Peer:
-    """A reference program running as a subprocess, its output collected by two threads."""
-
-    def __init__(self, args: list[str]) -> None:
-        if shutil.which("stdbuf"):
-            args = ["stdbuf", "-oL", "-eL", *args]
-        self.proc = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
-        )
-        self.lines: list[str] = []
-        self._lock = threading.Lock()
-        self._readers = [
-            threading.Thread(target=self._read, args=(pipe,), daemon=True)
-            for pipe in (self.proc.stdout, self.proc.stderr)
-        ]
-        for t in self._readers:
-            t.start()
-
-    def _read(self, pipe) -> None:
-        for line in pipe:
-            with self._lock:
-                self.lines.append(line.rstrip("\n"))
-
-    def output(self) -> list[str]:
-        with self._lock:
-            return list(self.lines)
-
-    def wait_for_output(self, predicate, timeout=TIMEOUT) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self.output()):
-                return True
-            time.sleep(0.02)
-        return predicate(self.output())
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(TIMEOUT)
-        for t in self._readers:
-            t.join(TIMEOUT)
-        self.proc.stdout.close()
-        self.proc.stderr.close()
 
 
 @pytest.fixture
@@ -115,7 +66,7 @@ def parse_printed_matrices(lines: list[str]) -> list[np.ndarray]:
 # --------------------------------------------- reference clients -> navapp
 def test_reference_imager_client_images(server):
     exe = build("Imager/ImagerClient.cxx")
-    peer = Peer([str(exe), "127.0.0.1", str(server.port), "200", str(image_dir())])
+    peer = Program([str(exe), "127.0.0.1", str(server.port), "200", str(image_dir())])
     try:
         images = [server.wait_for("ImagerClient", TIMEOUT) for _ in range(100)]
     finally:
@@ -140,7 +91,7 @@ def test_reference_imager_client_images(server):
 
 def test_reference_tracker_client_matrices(server):
     exe = build("Tracker/TrackerClient.cxx")
-    peer = Peer([str(exe), "127.0.0.1", str(server.port), "100"])
+    peer = Program([str(exe), "127.0.0.1", str(server.port), "100"])
     try:
         received = [server.wait_for("Tracker", TIMEOUT) for _ in range(10)]
         assert peer.wait_for_output(lambda lines: len(parse_printed_matrices(lines)) >= 10)
@@ -162,7 +113,7 @@ def test_reference_tracker_client_matrices(server):
 
 def test_reference_string_client_strings(server):
     exe = build("String/StringClient.cxx")
-    peer = Peer([str(exe), "127.0.0.1", str(server.port), "100"])
+    peer = Program([str(exe), "127.0.0.1", str(server.port), "100"])
     try:
         got = [server.wait_for("StringMessage", TIMEOUT) for _ in range(7)]
     finally:
@@ -173,7 +124,7 @@ def test_reference_string_client_strings(server):
 
 def test_reference_status_client_status(server):
     exe = build("Status/StatusClient.cxx")
-    peer = Peer([str(exe), "127.0.0.1", str(server.port)])
+    peer = Program([str(exe), "127.0.0.1", str(server.port)])
     try:
         got = [server.wait_for("Device", TIMEOUT) for _ in range(2)]  # one a second
     finally:
@@ -186,8 +137,10 @@ def test_reference_status_client_status(server):
 
 
 def test_several_reference_clients_at_once(server):
-    tracker = Peer([str(build("Tracker/TrackerClient.cxx")), "127.0.0.1", str(server.port), "50"])
-    strings = Peer([str(build("String/StringClient.cxx")), "127.0.0.1", str(server.port), "50"])
+    tracker = Program(
+        [str(build("Tracker/TrackerClient.cxx")), "127.0.0.1", str(server.port), "50"]
+    )
+    strings = Program([str(build("String/StringClient.cxx")), "127.0.0.1", str(server.port), "50"])
     try:
         assert all(server.wait_for("Tracker", TIMEOUT) is not None for _ in range(10))
         assert [server.wait_for("StringMessage", TIMEOUT).text for _ in range(3)] == [
@@ -202,12 +155,6 @@ def test_several_reference_clients_at_once(server):
 
 
 # --------------------------------------------- navapp -> reference server
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 LPS_POSE = np.eye(4)
 LPS_POSE[:3, :3] = orthonormal_frame([0.0, 0.6, 0.8], hint=[1.0, 0.0, 0.0])
 LPS_POSE[:3, 3] = [11.5, -22.25, 33.0]
@@ -257,7 +204,7 @@ def check_receiver_output(out: list[str]) -> None:
 def test_navapp_client_to_reference_receive_server(no_thread_leak):
     exe = build("Receiver/ReceiveServer.cxx")
     port = free_port()
-    peer = Peer([str(exe), str(port)])
+    peer = Program([str(exe), str(port)])
     client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
     try:
         assert client.connect(TIMEOUT)
@@ -272,7 +219,7 @@ def test_navapp_client_to_reference_receive_server(no_thread_leak):
 
 def test_navapp_server_to_reference_receive_client(server):
     exe = build("Receiver/ReceiveClient.cxx")
-    peer = Peer([str(exe), "127.0.0.1", str(server.port)])
+    peer = Program([str(exe), "127.0.0.1", str(server.port)])
     try:
         deadline = time.monotonic() + TIMEOUT
         while not server.clients and time.monotonic() < deadline:
@@ -289,7 +236,7 @@ def test_navapp_server_to_reference_receive_client(server):
 def test_reference_tracker_server_to_navapp_client(no_thread_leak):
     exe = build("Tracker/TrackerServer.cxx")
     port = free_port()
-    peer = Peer([str(exe), str(port), "100"])
+    peer = Program([str(exe), str(port), "100"])
     client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
     try:
         assert client.connect(TIMEOUT)
@@ -306,7 +253,7 @@ def test_reference_tracker_server_to_navapp_client(no_thread_leak):
 def test_reference_imager_server_to_navapp_client(no_thread_leak):
     exe = build("Imager/ImagerServer.cxx")
     port = free_port()
-    peer = Peer([str(exe), str(port), "100", str(image_dir())])
+    peer = Program([str(exe), str(port), "100", str(image_dir())])
     client = IgtlClient(port=port, backoff=(0.05, 0.2), stale_after_s=None)
     try:
         assert client.connect(TIMEOUT)

@@ -12,15 +12,11 @@ g++ or the library is missing.
 from __future__ import annotations
 
 import re
-import shutil
-import socket
-import subprocess
-import threading
 import time
 
 import numpy as np
 import pytest
-from igtl_peers.peers import build, image_dir
+from igtl_peers.peers import Program, build, free_port, image_dir
 
 from navapp.geometry import PlaneGeometry
 from navapp.imaging.volume import Volume
@@ -29,54 +25,10 @@ from navapp.scanner import ScannerLink, SimulatedScanner
 pytestmark = pytest.mark.interop
 
 
-class _Program:
-    """A reference program as a subprocess; stdout and stderr collected line by line."""
-
-    def __init__(self, args: list[str]) -> None:
-        if shutil.which("stdbuf"):
-            args = ["stdbuf", "-oL", "-eL", *args]
-        self.proc = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-        )
-        self.lines: list[str] = []
-        self._lock = threading.Lock()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            with self._lock:
-                self.lines.append(line.rstrip("\n"))
-
-    def output(self) -> list[str]:
-        with self._lock:
-            return list(self.lines)
-
-    def wait_for(self, predicate, timeout: float = 10.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self.output()):
-                return True
-            time.sleep(0.02)
-        return predicate(self.output())
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        self._reader.join(5)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_reference_imager_server_to_scanner_link(no_thread_leak):
     exe = build("Imager/ImagerServer.cxx")
-    port = _free_port()
-    server = _Program([str(exe), str(port), "50", str(image_dir())])
+    port = free_port()
+    server = Program([str(exe), str(port), "50", str(image_dir())])
     link = ScannerLink("127.0.0.1", port)
     try:
         deadline = time.monotonic() + 10
@@ -112,9 +64,9 @@ def test_simulated_scanner_to_reference_receive_client(no_thread_leak):
         image_size=(24, 32),
         pixel_spacing=(1.5, 0.75),
     ) as scanner:
-        client = _Program([str(exe), "127.0.0.1", str(scanner.port)])
+        client = Program([str(exe), "127.0.0.1", str(scanner.port)])
         try:
-            assert client.wait_for(lambda out: sum("String:" in x for x in out) >= 2)
+            assert client.wait_for_output(lambda out: sum("String:" in x for x in out) >= 2)
         finally:
             client.stop()
     out = client.output()

@@ -1,16 +1,19 @@
 """Build and run OpenIGTLink reference peers (the Debian examples and tests/igtl_peers/*.cxx).
 
 Binaries are compiled once per test process into a temporary folder. Tests call
-:func:`require_toolchain` (skips with a reason when g++ or the library is missing).
+:func:`require_toolchain` (skips with a reason when g++ or the library is missing),
+run a binary as a :class:`Program` and reserve ports with :func:`free_port`.
 """
 
 from __future__ import annotations
 
 import atexit
 import shutil
+import socket
 import subprocess
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -71,3 +74,51 @@ def build(source: str | Path) -> Path:
 def image_dir() -> Path:
     """Folder of the ImagerClient's test images (igtlTestImage1..5.raw, 256x256 uint8)."""
     return EXAMPLES / "Imager" / "img"
+
+
+def free_port() -> int:
+    """A loopback port that was free a moment ago (for peers that cannot take port 0)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Program:
+    """A reference program as a subprocess; stdout and stderr collected line by line."""
+
+    def __init__(self, args: list[str]) -> None:
+        if shutil.which("stdbuf"):
+            args = ["stdbuf", "-oL", "-eL", *args]
+        self.proc = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
+        self.lines: list[str] = []
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._lock:
+                self.lines.append(line.rstrip("\n"))
+
+    def output(self) -> list[str]:
+        with self._lock:
+            return list(self.lines)
+
+    def wait_for_output(self, predicate, timeout: float = 10.0) -> bool:
+        """Poll ``predicate(lines)`` until it is true or ``timeout`` s pass; its last value."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate(self.output()):
+                return True
+            time.sleep(0.02)
+        return predicate(self.output())
+
+    def stop(self) -> None:
+        """Kill the program if it still runs; joins the reader."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+        self._reader.join(5)
+        self.proc.stdout.close()
