@@ -106,14 +106,21 @@ def hough_lines_bounded(
     thetas = theta0 + (np.arange(n_theta) - n_theta // 2) * theta_step
     n_rho = 2 * int(np.ceil(drho / rho_step)) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
-    rho = pts[:, :1] * np.cos(thetas) + pts[:, 1:2] * np.sin(thetas)  # (N, T)
-    ri = np.rint((rho - rho_min) / rho_step).astype(np.int64)
-    ok = (ri >= 0) & (ri < n_rho)
-    if not ok.any():
+    # rho bin of every point for every theta, (N, T): one matrix product
+    trig = np.vstack([np.cos(thetas), np.sin(thetas)]) * (1.0 / rho_step)
+    q = pts @ trig
+    q -= rho_min / rho_step
+    np.rint(q, out=q)
+    if not ((q >= 0) & (q <= n_rho - 1)).any():
         return None
-    flat = (ri * n_theta + np.arange(n_theta))[ok]
-    votes = np.broadcast_to(w[:, None], rho.shape)[ok]
-    acc = np.bincount(flat, weights=votes, minlength=n_rho * n_theta).reshape(n_rho, n_theta)
+    # votes outside the window land in two dump rows (index 0 and n_rho + 1)
+    np.clip(q, -1, n_rho, out=q)
+    ri = q.astype(np.intp)
+    ri += 1
+    ri *= n_theta
+    ri += np.arange(n_theta)
+    full = np.bincount(ri.ravel(), weights=np.repeat(w, n_theta), minlength=(n_rho + 2) * n_theta)
+    acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
     _, (r_f, t_f), v = _peak_refined(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
