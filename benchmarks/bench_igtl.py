@@ -27,7 +27,6 @@ import logging
 import os
 import platform
 import resource
-import socket
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from _common import free_port, pyigtl_string_exchange, summarise  # noqa: E402
 
 from navapp.geometry import PlaneGeometry  # noqa: E402
 from navapp.igtl import (  # noqa: E402
@@ -53,28 +54,12 @@ from navapp.igtl.crc import BACKEND, crc64, crc64_numpy  # noqa: E402
 ROWS, COLS = 584, 576
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def frame_pixels() -> np.ndarray:
     return np.random.default_rng(0).integers(0, 4096, (ROWS, COLS), dtype=np.uint16)
 
 
 def geometry() -> PlaneGeometry:
     return PlaneGeometry([-144.0, -146.0, 0.0], [1, 0, 0], [0, 1, 0], (0.5, 0.5), ROWS, COLS)
-
-
-def summarise(samples_s: list[float]) -> dict:
-    ms = sorted(s * 1e3 for s in samples_s)
-    return {
-        "n": len(ms),
-        "median_ms": statistics.median(ms),
-        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
-        "min_ms": ms[0],
-    }
 
 
 # ------------------------------------------------------------- round trip
@@ -107,44 +92,7 @@ def navapp_round_trip(n: int) -> dict:
 
 
 def pyigtl_round_trip(n: int) -> dict:
-    import pyigtl
-
-    port = free_port()
-    server = pyigtl.OpenIGTLinkServer(port=port, local_server=True)  # main thread
-    stop = threading.Event()
-
-    def responder():
-        while not stop.is_set():
-            msg = server.wait_for_message("CMD", timeout=0.2)
-            if msg is not None:
-                server.send_message(pyigtl.StringMessage(msg.string, device_name="ACK"), wait=False)
-
-    thread = threading.Thread(target=responder, daemon=True)
-    thread.start()
-    client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
-    deadline = time.monotonic() + 5.0
-    while not client.is_connected() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    samples = []
-    try:
-        for i in range(n + 5):
-            text = f"TARGETING {i}"
-            t0 = time.perf_counter()
-            client.send_message(pyigtl.StringMessage(text, device_name="CMD"), wait=False)
-            while True:
-                ack = client.wait_for_message("ACK", timeout=2.0)
-                if ack is None or ack.string == text:
-                    break
-            dt = time.perf_counter() - t0
-            assert ack is not None, "pyigtl: no acknowledgement"
-            if i >= 5:
-                samples.append(dt)
-    finally:
-        stop.set()
-        thread.join(2.0)
-        server.stop()  # before the client: pyigtl's server spins after its client leaves
-        client.stop()
-    return summarise(samples)
+    return pyigtl_string_exchange(n, "TARGETING", ("ACK",))
 
 
 # ------------------------------------------------------------ image stream

@@ -21,10 +21,7 @@ import json
 import logging
 import os
 import platform
-import socket
-import statistics
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -33,27 +30,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from _common import pyigtl_string_exchange, summarise  # noqa: E402
+
 from navapp.geometry import PlaneGeometry, normalize  # noqa: E402
 from navapp.imaging.phantom import make_phantom  # noqa: E402
 from navapp.robot.link import RobotLink  # noqa: E402
 from navapp.robot.virtual_robot import VirtualRobot  # noqa: E402
 from navapp.scanner import reslice  # noqa: E402
-
-
-def summarise(samples_s: list[float]) -> dict:
-    ms = sorted(s * 1e3 for s in samples_s)
-    return {
-        "n": len(ms),
-        "median_ms": statistics.median(ms),
-        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
-        "min_ms": ms[0],
-    }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ------------------------------------------------------------------- robot
@@ -117,46 +100,7 @@ def navapp_emergency_while_moving(n: int) -> dict:
 
 
 def pyigtl_phase(n: int) -> dict:
-    import pyigtl
-
-    port = free_port()
-    server = pyigtl.OpenIGTLinkServer(port=port, local_server=True)  # main thread
-    stop = threading.Event()
-
-    def robot_side():
-        while not stop.is_set():
-            msg = server.wait_for_message("CMD", timeout=0.2)
-            if msg is None:
-                continue
-            for name in ("ACK", "CURRENT_STATUS", "PHASE"):
-                server.send_message(pyigtl.StringMessage(msg.string, device_name=name), wait=False)
-
-    thread = threading.Thread(target=robot_side, daemon=True)
-    thread.start()
-    client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
-    deadline = time.monotonic() + 5.0
-    while not client.is_connected() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    samples = []
-    try:
-        for i in range(n + 5):
-            text = f"START_UP {i}"
-            t0 = time.perf_counter()
-            client.send_message(pyigtl.StringMessage(text, device_name="CMD"), wait=False)
-            while True:
-                last = client.wait_for_message("PHASE", timeout=2.0)
-                if last is None or last.string == text:
-                    break
-            dt = time.perf_counter() - t0
-            assert last is not None, "pyigtl: no answer"
-            if i >= 5:
-                samples.append(dt)
-    finally:
-        stop.set()
-        thread.join(2.0)
-        server.stop()
-        client.stop()
-    return summarise(samples)
+    return pyigtl_string_exchange(n, "START_UP", ("ACK", "CURRENT_STATUS", "PHASE"))
 
 
 # ----------------------------------------------------------------- reslice

@@ -1,0 +1,80 @@
+"""Helpers shared by the link benchmarks (bench_igtl.py, bench_robot.py).
+
+Imported as ``_common`` by scripts run from ``benchmarks/`` (their folder is on
+``sys.path``). Timings are in milliseconds in the summaries.
+"""
+
+from __future__ import annotations
+
+import socket
+import statistics
+import threading
+import time
+
+
+def summarise(samples_s: list[float]) -> dict:
+    """n, median, 95th percentile and minimum (ms) of samples given in seconds."""
+    ms = sorted(s * 1e3 for s in samples_s)
+    return {
+        "n": len(ms),
+        "median_ms": statistics.median(ms),
+        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
+        "min_ms": ms[0],
+    }
+
+
+def free_port() -> int:
+    """A loopback port that was free a moment ago (pyigtl cannot listen on port 0)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def pyigtl_string_exchange(n: int, command: str, answers: tuple[str, ...]) -> dict:
+    """pyigtl peer: STRING ``CMD`` answered by one STRING per name in ``answers``.
+
+    The server (created on the main thread, as pyigtl requires) answers on a
+    responder thread, echoing the command text under each answer name in turn;
+    a sample is the time from sending ``"<command> <i>"`` until the last answer
+    with that text is in the client's hands. Five warm-up exchanges are not counted.
+    """
+    import pyigtl
+
+    port = free_port()
+    server = pyigtl.OpenIGTLinkServer(port=port, local_server=True)
+    stop = threading.Event()
+
+    def responder():
+        while not stop.is_set():
+            msg = server.wait_for_message("CMD", timeout=0.2)
+            if msg is None:
+                continue
+            for name in answers:
+                server.send_message(pyigtl.StringMessage(msg.string, device_name=name), wait=False)
+
+    thread = threading.Thread(target=responder, daemon=True)
+    thread.start()
+    client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
+    deadline = time.monotonic() + 5.0
+    while not client.is_connected() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    samples = []
+    try:
+        for i in range(n + 5):
+            text = f"{command} {i}"
+            t0 = time.perf_counter()
+            client.send_message(pyigtl.StringMessage(text, device_name="CMD"), wait=False)
+            while True:
+                last = client.wait_for_message(answers[-1], timeout=2.0)
+                if last is None or last.string == text:
+                    break
+            dt = time.perf_counter() - t0
+            assert last is not None, f"pyigtl: no {answers[-1]} answer"
+            if i >= 5:
+                samples.append(dt)
+    finally:
+        stop.set()
+        thread.join(2.0)
+        server.stop()  # before the client: pyigtl's server spins after its client leaves
+        client.stop()
+    return summarise(samples)
