@@ -2,45 +2,21 @@
 
 from __future__ import annotations
 
-import os
-import re
 import signal
-import subprocess
-import sys
 import threading
-import time
 
 import pytest
+from sim_helpers import announced_port, start_navapp
 
 from navapp.cli import main
 from navapp.robot.link import RobotLink
 from navapp.robot.protocol import Workphase
 
 
-def _port_from(proc: subprocess.Popen, pattern: str) -> tuple[int, list[str]]:
-    lines: list[str] = []
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        m = re.search(pattern, line)
-        if m:
-            return int(m.group(1)), lines
-    raise AssertionError("no port announced:\n" + "".join(lines))
-
-
 def test_sim_robot_subprocess_serves_until_interrupted(no_thread_leak):
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "navapp", "sim-robot", "--port", "0"],
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
+    proc = start_navapp("sim-robot", "--port", "0")
     try:
-        port, _ = _port_from(proc, r"virtual robot on 127\.0\.0\.1:(\d+)")
+        port = announced_port(proc, r"virtual robot on 127\.0\.0\.1:(\d+)", timeout=30)
         link = RobotLink("127.0.0.1", port)
         try:
             assert link.connect(5)

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from sim_helpers import wait_frame_at
 
 from navapp.geometry import PlaneGeometry, lps_to_ras, normalize
 from navapp.igtl.codec import HEADER_SIZE, encode
@@ -286,13 +287,7 @@ def test_needle_of_the_virtual_robot_is_visible_at_the_projected_tip(no_thread_l
         )
         assert slink.send_plane(plane)
         assert slink.start_sequence().accepted
-        frame = None
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
-            f = slink.wait_frame(1.0)
-            if f is not None and np.allclose(f.geometry.centre, plane.centre, atol=1e-3):
-                frame = f
-                break
+        frame = wait_frame_at(slink, plane.centre, atol=1e-3, timeout=5)
         assert frame is not None
         plain = reslice(vol, frame.geometry)
         (tip_px,), _ = frame.geometry.patient_to_pixel(tip)

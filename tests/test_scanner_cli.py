@@ -2,54 +2,23 @@
 
 from __future__ import annotations
 
-import os
-import re
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
+from sim_helpers import announced_port, start_navapp, wait_frame_at
 
 from navapp.cli import main
 from navapp.scanner import ScannerLink
 
 
 def test_sim_scanner_subprocess_streams_until_interrupted(no_thread_leak, tmp_path):
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "navapp",
-            "sim-scanner",
-            "--volume",
-            "demo",
-            "--port",
-            "0",
-            "--rate",
-            "20",
-            "--size",
-            "64",
-            "64",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
+    proc = start_navapp(
+        "sim-scanner", "--volume", "demo", "--port", "0", "--rate", "20", "--size", "64", "64"
     )
     try:
-        lines = []
-        port = None
-        deadline = time.monotonic() + 60
-        while port is None and time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
-            m = re.search(r"scanner bridge on 127\.0\.0\.1:(\d+)", line)
-            if m:
-                port = int(m.group(1))
-        assert port is not None, "".join(lines)
+        port = announced_port(proc, r"scanner bridge on 127\.0\.0\.1:(\d+)")
         link = ScannerLink("127.0.0.1", port)
         try:
             assert link.connect(5)
@@ -84,20 +53,6 @@ def test_sim_scanner_bad_arguments_exit_2(argv, needle, capsys):
     assert needle in capsys.readouterr().err
 
 
-def _announced_port(proc: subprocess.Popen, pattern: str, timeout: float = 60.0) -> int:
-    lines = []
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        lines.append(line)
-        m = re.search(pattern, line)
-        if m:
-            return int(m.group(1))
-    raise AssertionError("no port announced:\n" + "".join(lines))
-
-
 def _drain(proc: subprocess.Popen) -> None:
     import threading
 
@@ -114,52 +69,27 @@ def test_sim_robot_and_sim_scanner_processes_show_the_inserted_needle(no_thread_
     from navapp.robot.link import RobotLink
     from navapp.scanner import reslice
 
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
     volume = load_demo_volume()  # written once into the test cache, shared with the child
-    robot = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "navapp",
-            "sim-robot",
-            "--port",
-            "0",
-            "--speed-scale",
-            "20",
-            "--auto-insert",
-            "100",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
+    robot = start_navapp("sim-robot", "--port", "0", "--speed-scale", "20", "--auto-insert", "100")
     scanner = None
     try:
-        robot_port = _announced_port(robot, r"virtual robot on 127\.0\.0\.1:(\d+)")
+        robot_port = announced_port(robot, r"virtual robot on 127\.0\.0\.1:(\d+)")
         _drain(robot)
-        scanner = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "navapp",
-                "sim-scanner",
-                "--volume",
-                "demo",
-                "--port",
-                "0",
-                "--rate",
-                "20",
-                "--size",
-                "96",
-                "96",
-                "--robot",
-                f"127.0.0.1:{robot_port}",
-            ],
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
+        scanner = start_navapp(
+            "sim-scanner",
+            "--volume",
+            "demo",
+            "--port",
+            "0",
+            "--rate",
+            "20",
+            "--size",
+            "96",
+            "96",
+            "--robot",
+            f"127.0.0.1:{robot_port}",
         )
-        scanner_port = _announced_port(scanner, r"scanner bridge on 127\.0\.0\.1:(\d+)")
+        scanner_port = announced_port(scanner, r"scanner bridge on 127\.0\.0\.1:(\d+)")
         _drain(scanner)
 
         kin = NeedleGuideKinematics()
@@ -194,13 +124,7 @@ def test_sim_robot_and_sim_scanner_processes_show_the_inserted_needle(no_thread_
             )
             assert slink.send_plane(plane)
             assert slink.start_sequence().accepted
-            frame = None
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline:
-                f = slink.wait_frame(1.0)
-                if f is not None and np.allclose(f.geometry.centre, plane.centre, atol=1e-2):
-                    frame = f
-                    break
+            frame = wait_frame_at(slink, plane.centre, atol=1e-2, timeout=10)
             assert frame is not None
             plain = reslice(volume, frame.geometry)
             (px,), _ = frame.geometry.patient_to_pixel(tip - 4.0 * direction)
