@@ -317,8 +317,9 @@ def fit_arc(
         s, lat, inl = inliers(shape, band)
         if int(np.count_nonzero(inl)) < 2 * n_par + 2:
             return None
-        # d lateral / d (e, phi, kappa) ~ -(1, s, s^2 / 2) for small turning angles
-        jtj, rhs = _normal_equations(s[inl], lat[inl], w_all[inl], n_par)
+        # d lateral / d (e, phi, kappa) ~ -(1, s, s^2 / 2) for small turning angles;
+        # outliers weigh zero (cheaper than gathering the inliers)
+        jtj, rhs = _normal_equations(s, lat, w_all * inl, n_par)
         delta = _solve_small(jtj, rhs)
         if delta is None:
             return None
