@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from navapp.geometry import LPS_RAS_FLIP, PlaneGeometry, make_rigid, normalize
-from navapp.igtl.connection import IgtlClient, IgtlServer, LinkState, NotConnectedError
+from navapp.igtl.connection import IgtlClient, IgtlServer, NotConnectedError
+from navapp.igtl.link import ClientLink, add_listener
 from navapp.igtl.messages import ImageMessage, StringMessage, TransformMessage
 from navapp.imaging.volume import Volume
 from navapp.sequence import Frame
@@ -573,7 +574,7 @@ class ScannerCommandOutcome:
     elapsed_s: float = 0.0
 
 
-class ScannerLink:
+class ScannerLink(ClientLink):
     """Navigation-side link to a scanner bridge (an OpenIGTLink server, default port 18940).
 
     Received IMAGE messages become :class:`navapp.sequence.Frame` objects (pixels
@@ -619,35 +620,6 @@ class ScannerLink:
         self._client.add_listener(self._on_message)
         self.last_frame: Frame | None = None
 
-    # ---------------------------------------------------------------- life
-    def connect(self, timeout: float | None = 5.0) -> bool:
-        ok = self._client.connect(timeout)
-        self._log("info", f"connect to {self._client.peer}: {'ok' if ok else 'no answer'}")
-        return ok
-
-    def close(self) -> None:
-        self._client.close()
-        self._log("info", "disconnected")
-
-    def __enter__(self) -> ScannerLink:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def client(self) -> IgtlClient:
-        return self._client
-
-    @property
-    def is_connected(self) -> bool:
-        return self._client.is_connected
-
-    @property
-    def link_state(self) -> LinkState:
-        return self._client.state
-
     @property
     def frames_received(self) -> int:
         with self._cond:
@@ -661,17 +633,14 @@ class ScannerLink:
 
     # ------------------------------------------------------------ listeners
     def add_frame_listener(self, callback: Callable[[Frame], None]) -> Callable[[], None]:
-        return _add(self._cond, self._frame_listeners, callback)
+        return add_listener(self._cond, self._frame_listeners, callback)
 
     def add_timestamp_listener(self, callback: Callable[[float], None]) -> Callable[[], None]:
-        return _add(self._cond, self._timestamp_listeners, callback)
+        return add_listener(self._cond, self._timestamp_listeners, callback)
 
     def add_log_listener(self, callback: Callable[[str, str], None]) -> Callable[[], None]:
         """``callback(kind, text)`` with kind ``sent``/``ack``/``timeout``/``info``."""
-        return _add(self._cond, self._log_listeners, callback)
-
-    def add_state_listener(self, callback: Callable[[LinkState], None]) -> Callable[[], None]:
-        return self._client.add_state_listener(callback)
+        return add_listener(self._cond, self._log_listeners, callback)
 
     # ------------------------------------------------------------- commands
     def start_up(self, timeout: float | None = None) -> ScannerCommandOutcome:
@@ -731,8 +700,7 @@ class ScannerLink:
             self._log("timeout", f"{text}: not connected")
             return out
         self._log("sent", f"STRING CMD_{qid} {text!r}")
-        msg = self._client.wait_for(ack, wait)
-        self._client.clear(ack)
+        msg = self._wait(ack, wait)
         elapsed = self._clock() - t0
         if msg is None:
             out = ScannerCommandOutcome(
@@ -796,18 +764,6 @@ class ScannerLink:
             listeners = list(self._log_listeners)
         for cb in listeners:
             _call(cb, kind, text)
-
-
-def _add(lock, listeners: list, callback) -> Callable[[], None]:
-    with lock:
-        listeners.append(callback)
-
-    def remove() -> None:
-        with lock:
-            if callback in listeners:
-                listeners.remove(callback)
-
-    return remove
 
 
 def _call(cb, *args) -> None:

@@ -3,6 +3,7 @@
 - :mod:`navapp.igtl.messages`: frozen message dataclasses and :class:`StatusCode`.
 - :mod:`navapp.igtl.codec`: ``encode`` / ``decode``, CRC-64, :class:`ProtocolError`.
 - :mod:`navapp.igtl.connection`: :class:`IgtlServer`, :class:`IgtlClient`, :class:`LinkState`.
+- :mod:`navapp.igtl.link`: :class:`ClientLink`, the base of the robot and scanner links.
 """
 
 from navapp.igtl.codec import ProtocolError, crc64, decode, encode

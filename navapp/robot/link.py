@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navapp.igtl.connection import IgtlClient, LinkState, NotConnectedError
+from navapp.igtl.link import ClientLink, add_listener, seconds_left
 from navapp.igtl.messages import StatusMessage, StringMessage, TransformMessage
 from navapp.robot.protocol import (
     ACK_PREFIX,
@@ -175,7 +176,7 @@ _KIND_OF_OUTCOME = {
 }
 
 
-class RobotLink:
+class RobotLink(ClientLink):
     """Navigation-side BRP link to a robot controller.
 
     Args:
@@ -233,36 +234,10 @@ class RobotLink:
         self.last_poll: CommandOutcome | None = None
 
     # ----------------------------------------------------------------- life
-    def connect(self, timeout: float | None = 5.0) -> bool:
-        """Connect (the client keeps reconnecting in the background); True once connected."""
-        ok = self._client.connect(timeout)
-        self._log("info", f"connect to {self._client.peer}: {'ok' if ok else 'no answer'}")
-        return ok
-
     def close(self) -> None:
         """Stop polling and disconnect (joins every thread)."""
         self.stop_polling()
-        self._client.close()
-        self._log("info", "disconnected")
-
-    def __enter__(self) -> RobotLink:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def client(self) -> IgtlClient:
-        return self._client
-
-    @property
-    def is_connected(self) -> bool:
-        return self._client.is_connected
-
-    @property
-    def link_state(self) -> LinkState:
-        return self._client.state
+        super().close()
 
     @property
     def phase(self) -> Workphase:
@@ -278,32 +253,17 @@ class RobotLink:
     # ------------------------------------------------------------ listeners
     def add_phase_listener(self, callback: Callable[[Workphase], None]) -> Callable[[], None]:
         """``callback(phase)`` when the robot reports a new phase; returns a remover."""
-        return self._add(self._phase_listeners, callback)
+        return add_listener(self._state_lock, self._phase_listeners, callback)
 
     def add_position_listener(
         self, callback: Callable[[RobotPosition], None]
     ) -> Callable[[], None]:
         """``callback(position)`` on every CURRENT_POSITION; returns a remover."""
-        return self._add(self._position_listeners, callback)
+        return add_listener(self._state_lock, self._position_listeners, callback)
 
     def add_log_listener(self, callback: Callable[[LinkLogEntry], None]) -> Callable[[], None]:
         """``callback(entry)`` for every log line; returns a remover."""
-        return self._add(self._log_listeners, callback)
-
-    def add_state_listener(self, callback: Callable[[LinkState], None]) -> Callable[[], None]:
-        """``callback(LinkState)`` when the connection state changes; returns a remover."""
-        return self._client.add_state_listener(callback)
-
-    def _add(self, listeners: list, callback) -> Callable[[], None]:
-        with self._state_lock:
-            listeners.append(callback)
-
-        def remove() -> None:
-            with self._state_lock:
-                if callback in listeners:
-                    listeners.remove(callback)
-
-        return remove
+        return add_listener(self._state_lock, self._log_listeners, callback)
 
     # ------------------------------------------------------------- requests
     def request_phase(self, phase: Workphase | str, timeout: float | None = None) -> CommandOutcome:
@@ -574,7 +534,7 @@ class RobotLink:
                             or m.device_name == phase.value
                         )
                     ),
-                    _left(deadline),
+                    seconds_left(deadline),
                 )
             else:
                 status = self._client.wait_for_any(
@@ -583,7 +543,7 @@ class RobotLink:
                         and m.device_name == CURRENT_STATUS
                         and not (m.ok and m.error_name == Workphase.EMERGENCY.value)
                     ),
-                    _left(deadline),
+                    seconds_left(deadline),
                 )
             if status is None:
                 return self._timeout(
@@ -607,7 +567,7 @@ class RobotLink:
                 waited.append(phase.value)
                 ready = self._wait(
                     phase.value,
-                    _left(deadline),
+                    seconds_left(deadline),
                     lambda m: isinstance(m, StatusMessage),
                 )
                 if ready is None:
@@ -670,7 +630,7 @@ class RobotLink:
             waited.append(status_name)
             status = self._wait(
                 status_name,
-                _left(deadline),
+                seconds_left(deadline),
                 lambda x: isinstance(x, StatusMessage),
             )
             if status is None:
@@ -682,7 +642,7 @@ class RobotLink:
                 waited.append(REACHABLE_TARGET)
                 reach = self._wait(
                     REACHABLE_TARGET,
-                    _left(deadline),
+                    seconds_left(deadline),
                     lambda x: isinstance(x, TransformMessage),
                 )
                 if reach is None:
@@ -703,19 +663,6 @@ class RobotLink:
                     waited_for=tuple(waited),
                 )
             )
-
-    def _wait(self, device: str, timeout: float, accept: Callable) -> object | None:
-        """Wait for a message of ``device`` that ``accept`` takes (others of that name are skipped)."""
-        deadline = time.monotonic() + timeout
-        while True:
-            msg = self._client.wait_for(device, _left(deadline))
-            if msg is None:
-                return None
-            if accept(msg):
-                if device.startswith(ACK_PREFIX):
-                    self._client.clear(device)  # forget the per-id queue
-                return msg
-            self._log("info", f"ignored a {type(msg).__name__} named {device}")
 
     def _send(self, message, *, log_it: bool = True) -> bool:
         try:
@@ -839,11 +786,6 @@ class RobotLink:
             self._position_event.notify_all()
         for cb in listeners:
             _call(cb, pos)
-
-
-def _left(deadline: float) -> float:
-    """Seconds left before a ``time.monotonic()`` deadline (never negative)."""
-    return max(0.0, deadline - time.monotonic())
 
 
 class _NoLock:
