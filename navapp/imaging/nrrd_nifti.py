@@ -69,11 +69,7 @@ def load_nrrd(
     """Load a 3D NRRD (.nrrd or detached .nhdr) as a :class:`Volume` in LPS."""
     import nrrd
 
-    file_path = Path(path)
-    reporter = ProgressReporter(progress, cancel)
-    reporter.report(0.0, f"reading {file_path.name}")
-    if not file_path.is_file():
-        raise UnreadableFileError(f"{file_path}: no such file")
+    file_path, reporter = _start(path, progress, cancel)
     try:
         data, header = nrrd.read(str(file_path), index_order="C")
     except Exception as exc:  # pynrrd raises NRRDError, ValueError, OSError, zlib errors
@@ -136,17 +132,7 @@ def load_nrrd(
     affine[:3, 3] = origin * signs
     if arr.dtype.kind not in "uif" and arr.dtype != np.bool_:
         raise UnsupportedFormatError(f"{file_path}: NRRD type {arr.dtype} is not a scalar number")
-    volume = Volume(
-        arr,
-        affine,
-        VolumeMetadata(
-            series_description=str(header.get("content", "")),
-            source=str(file_path),
-            warnings=tuple(warnings),
-        ),
-    )
-    reporter.report(1.0, f"loaded {file_path.name}")
-    return volume
+    return _finish(reporter, file_path, arr, affine, str(header.get("content", "")), warnings)
 
 
 def load_nifti(
@@ -158,11 +144,7 @@ def load_nifti(
     """Load a NIfTI-1/2 (.nii, .nii.gz) as a :class:`Volume` in LPS (first volume of 4D)."""
     import nibabel
 
-    file_path = Path(path)
-    reporter = ProgressReporter(progress, cancel)
-    reporter.report(0.0, f"reading {file_path.name}")
-    if not file_path.is_file():
-        raise UnreadableFileError(f"{file_path}: no such file")
+    file_path, reporter = _start(path, progress, cancel)
     try:
         image = nibabel.load(str(file_path))
     except Exception as exc:  # nibabel raises ImageFileError, OSError, EOFError...
@@ -197,13 +179,42 @@ def load_nifti(
     ras_affine = np.asarray(image.affine, dtype=np.float64)
     if data.dtype.kind == "c":
         raise UnsupportedFormatError(f"{file_path}: complex NIfTI data is not supported")
-    volume = Volume(
+    return _finish(
+        reporter,
+        file_path,
         np.ascontiguousarray(np.transpose(data, (2, 1, 0)), dtype=np.float32),
         LPS_RAS_FLIP @ ras_affine,
+        _nifti_description(header),
+        warnings,
+    )
+
+
+def _start(
+    path, progress: ProgressCallback | None, cancel: CancelCallback | None
+) -> tuple[Path, ProgressReporter]:
+    """The file's path and a progress reporter at 0; UnreadableFileError when it is missing."""
+    file_path = Path(path)
+    reporter = ProgressReporter(progress, cancel)
+    reporter.report(0.0, f"reading {file_path.name}")
+    if not file_path.is_file():
+        raise UnreadableFileError(f"{file_path}: no such file")
+    return file_path, reporter
+
+
+def _finish(
+    reporter: ProgressReporter,
+    file_path: Path,
+    voxels: np.ndarray,
+    ijk_to_lps: np.ndarray,
+    description: str,
+    warnings: list[str],
+) -> Volume:
+    """The loaded :class:`Volume` (voxels (k, j, i), 4x4 affine), progress reported at 1."""
+    volume = Volume(
+        voxels,
+        ijk_to_lps,
         VolumeMetadata(
-            series_description=_nifti_description(header),
-            source=str(file_path),
-            warnings=tuple(warnings),
+            series_description=description, source=str(file_path), warnings=tuple(warnings)
         ),
     )
     reporter.report(1.0, f"loaded {file_path.name}")
