@@ -395,9 +395,9 @@ class RobotLink(ClientLink):
             if not self._send(TransformMessage(NPOS_PREFIX + qid, m, timestamp=self._wall())):
                 return self._not_connected("NPOS", qid)
             msg = self._wait(ack, wait, lambda x: isinstance(x, StatusMessage))
+            if msg is None:
+                return self._timeout("NPOS", qid, ack, wait, t0, [ack])
             elapsed = self._clock() - t0
-        if msg is None:
-            return self._timeout("NPOS", qid, ack, wait, elapsed, (ack,))
         return self._finish(
             CommandOutcome(
                 "NPOS",
@@ -520,7 +520,7 @@ class RobotLink(ClientLink):
             waited = [ack]
             msg = self._wait(ack, wait, lambda m: isinstance(m, StringMessage))
             if msg is None:
-                return self._timeout(phase.value, qid, ack, wait, self._clock() - t0, tuple(waited))
+                return self._timeout(phase.value, qid, ack, wait, t0, waited)
             if msg.text.strip() != phase.value:
                 self._log("info", f"{ack} echoed {msg.text!r} for {phase.value}")
             waited.append(CURRENT_STATUS)
@@ -546,22 +546,10 @@ class RobotLink(ClientLink):
                     seconds_left(deadline),
                 )
             if status is None:
-                return self._timeout(
-                    phase.value, qid, CURRENT_STATUS, wait, self._clock() - t0, tuple(waited)
-                )
+                return self._timeout(phase.value, qid, CURRENT_STATUS, wait, t0, waited)
             if not status.ok:
-                return self._finish(
-                    CommandOutcome(
-                        phase.value,
-                        qid,
-                        Outcome.REFUSED,
-                        code=int(status.code),
-                        message=status.status_string or _code_name(status.code),
-                        phase=self._set_phase_from(status.error_name),
-                        elapsed_s=self._clock() - t0,
-                        waited_for=tuple(waited),
-                    )
-                )
+                entered = self._set_phase_from(status.error_name)
+                return self._refused(phase.value, qid, status, entered, t0, waited)
             entered = self._set_phase_from(status.error_name or phase.value)
             if wait_ready:
                 waited.append(phase.value)
@@ -571,22 +559,9 @@ class RobotLink(ClientLink):
                     lambda m: isinstance(m, StatusMessage),
                 )
                 if ready is None:
-                    return self._timeout(
-                        phase.value, qid, phase.value, wait, self._clock() - t0, tuple(waited)
-                    )
+                    return self._timeout(phase.value, qid, phase.value, wait, t0, waited)
                 if not ready.ok:
-                    return self._finish(
-                        CommandOutcome(
-                            phase.value,
-                            qid,
-                            Outcome.REFUSED,
-                            code=int(ready.code),
-                            message=ready.status_string or _code_name(ready.code),
-                            phase=entered,
-                            elapsed_s=self._clock() - t0,
-                            waited_for=tuple(waited),
-                        )
-                    )
+                    return self._refused(phase.value, qid, ready, entered, t0, waited)
             return self._finish(
                 CommandOutcome(
                     phase.value,
@@ -624,7 +599,7 @@ class RobotLink(ClientLink):
             waited = [ack]
             echo = self._wait(ack, wait, lambda x: isinstance(x, TransformMessage))
             if echo is None:
-                return self._timeout(command, qid, ack, wait, self._clock() - t0, tuple(waited))
+                return self._timeout(command, qid, ack, wait, t0, waited)
             if not np.allclose(echo.matrix_lps, m, atol=1e-3):
                 self._log("info", f"{ack} echoed a different matrix")
             waited.append(status_name)
@@ -634,9 +609,7 @@ class RobotLink(ClientLink):
                 lambda x: isinstance(x, StatusMessage),
             )
             if status is None:
-                return self._timeout(
-                    command, qid, status_name, wait, self._clock() - t0, tuple(waited)
-                )
+                return self._timeout(command, qid, status_name, wait, t0, waited)
             pose = None
             if status.ok and want_pose:
                 waited.append(REACHABLE_TARGET)
@@ -646,9 +619,7 @@ class RobotLink(ClientLink):
                     lambda x: isinstance(x, TransformMessage),
                 )
                 if reach is None:
-                    return self._timeout(
-                        command, qid, REACHABLE_TARGET, wait, self._clock() - t0, tuple(waited)
-                    )
+                    return self._timeout(command, qid, REACHABLE_TARGET, wait, t0, waited)
                 pose = np.array(reach.matrix_lps)
             return self._finish(
                 CommandOutcome(
@@ -679,14 +650,9 @@ class RobotLink(ClientLink):
         return self._finish(outcome) if log_it else outcome
 
     def _timeout(
-        self,
-        command: str,
-        qid: str,
-        device: str,
-        wait: float,
-        elapsed: float,
-        waited: tuple[str, ...],
+        self, command: str, qid: str, device: str, wait: float, t0: float, waited: list[str]
     ) -> CommandOutcome:
+        """TIMED_OUT: no ``device`` within ``wait`` s of ``t0`` (:attr:`_clock`), after ``waited``."""
         return self._finish(
             CommandOutcome(
                 command,
@@ -694,8 +660,31 @@ class RobotLink(ClientLink):
                 Outcome.TIMED_OUT,
                 message=f"no {device} within {wait:g} s",
                 phase=self._phase,
-                elapsed_s=elapsed,
-                waited_for=waited,
+                elapsed_s=self._clock() - t0,
+                waited_for=tuple(waited),
+            )
+        )
+
+    def _refused(
+        self,
+        command: str,
+        qid: str,
+        status: StatusMessage,
+        phase: Workphase,
+        t0: float,
+        waited: list[str],
+    ) -> CommandOutcome:
+        """REFUSED with the robot's STATUS code and text (its code's name when it has none)."""
+        return self._finish(
+            CommandOutcome(
+                command,
+                qid,
+                Outcome.REFUSED,
+                code=int(status.code),
+                message=status.status_string or _code_name(status.code),
+                phase=phase,
+                elapsed_s=self._clock() - t0,
+                waited_for=tuple(waited),
             )
         )
 
