@@ -124,22 +124,28 @@ def run_sender(kind: str, port: int, frames: int) -> None:
         os._exit(0)  # pyigtl leaves non-daemon state behind; the process is done
 
 
+def count_images(client: IgtlClient, frames: int) -> tuple[int, float]:
+    """IMAGE messages received (up to ``frames``, 5 s at most between two) and the
+    seconds from the first to the last (nan with fewer than two)."""
+    got, t_first, t_last = 0, None, None
+    while got < frames:
+        if client.wait_for("IMAGE", 5.0) is None:
+            break
+        t_last = time.perf_counter()
+        t_first = t_first or t_last
+        got += 1
+    return got, (t_last - t_first) if got > 1 else float("nan")
+
+
 def receive_navapp(port: int, frames: int) -> tuple[int, float]:
     client = IgtlClient(port=port, stale_after_s=None, max_queued=frames + 10)
     assert client.connect(10.0)
-    got, t_first, t_last = 0, None, None
     try:
-        while got < frames:
-            m = client.wait_for("IMAGE", 5.0)
-            if m is None:
-                break
-            t_last = time.perf_counter()
-            t_first = t_first or t_last
-            got += 1
+        got, dt = count_images(client, frames)
         client.send(StringMessage("DONE", "done"))
     finally:
         client.close()
-    return got, (t_last - t_first) if got > 1 else float("nan")
+    return got, dt
 
 
 def receive_pyigtl(port: int, frames: int) -> tuple[int, float]:
@@ -210,21 +216,13 @@ def image_throughput_same_process(frames: int) -> dict:
             server.send(ImageMessage("IMAGE", px, g, timestamp=1000.0 + i))
 
     sender = threading.Thread(target=send)
-    got, t_first, t_last = 0, None, None
     sender.start()
     try:
-        while got < frames:
-            m = client.wait_for("IMAGE", 5.0)
-            if m is None:
-                break
-            t_last = time.perf_counter()
-            t_first = t_first or t_last
-            got += 1
+        got, dt = count_images(client, frames)
     finally:
         sender.join()
         client.close()
         server.stop()
-    dt = t_last - t_first
     return {"frames_sent": frames, "frames_received": got, "seconds": dt, "fps": (got - 1) / dt}
 
 
