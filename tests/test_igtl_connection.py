@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from link_helpers import wait_until
 
 from navapp.igtl import (
     IgtlClient,
@@ -35,15 +36,6 @@ def connect(server: IgtlServer, **kwargs) -> IgtlClient:
     assert client.connect(TIMEOUT)
     wait_until(lambda: len(server.clients) >= 1)
     return client
-
-
-def wait_until(cond, timeout=TIMEOUT, step=0.01) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step)
-    return cond()
 
 
 def test_listens_on_loopback_with_ephemeral_port(server):

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from link_helpers import wait_until
 
 from navapp.geometry import PlaneGeometry
 from navapp.igtl import (
@@ -32,15 +33,6 @@ from navapp.igtl.codec import HEADER_SIZE, crc64
 
 TIMEOUT = 5.0
 GOOD_COUNT = 200
-
-
-def wait_until(cond, timeout=TIMEOUT, step=0.01) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step)
-    return cond()
 
 
 def raw_header(type_name: bytes, body_size: int, crc: int, device=b"BAD") -> bytes:

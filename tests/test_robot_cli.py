@@ -6,7 +6,7 @@ import signal
 import threading
 
 import pytest
-from sim_helpers import announced_port, start_navapp
+from link_helpers import announced_port, start_navapp
 
 from navapp.cli import main
 from navapp.robot.link import RobotLink

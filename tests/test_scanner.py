@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from sim_helpers import wait_frame_at
+from link_helpers import wait_frame_at
 
 from navapp.geometry import PlaneGeometry, lps_to_ras, normalize
 from navapp.igtl.codec import HEADER_SIZE, encode

@@ -7,7 +7,7 @@ import subprocess
 import time
 
 import pytest
-from sim_helpers import announced_port, start_navapp, wait_frame_at
+from link_helpers import announced_port, start_navapp, wait_frame_at
 
 from navapp.cli import main
 from navapp.scanner import ScannerLink

@@ -13,10 +13,10 @@ import socket
 import subprocess
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 import pytest
+from link_helpers import wait_until
 
 EXAMPLES = Path("/usr/share/doc/openigtlink-examples/examples")
 INCLUDE = Path("/usr/include/openigtlink")
@@ -108,12 +108,7 @@ class Program:
 
     def wait_for_output(self, predicate, timeout: float = 10.0) -> bool:
         """Poll ``predicate(lines)`` until it is true or ``timeout`` s pass; its last value."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate(self.output()):
-                return True
-            time.sleep(0.02)
-        return predicate(self.output())
+        return wait_until(lambda: predicate(self.output()), timeout, step=0.02)
 
     def stop(self) -> None:
         """Kill the program if it still runs; joins the reader."""

@@ -1,4 +1,4 @@
-"""Helpers for tests that drive the simulated robot and scanner (in process or as ``navapp`` sub-processes)."""
+"""Helpers for the link tests (igtl, robot, scanner): polling, ``navapp`` sub-processes, frames."""
 
 from __future__ import annotations
 
@@ -9,6 +9,16 @@ import sys
 import time
 
 import numpy as np
+
+
+def wait_until(cond, timeout: float = 5.0, step: float = 0.01) -> bool:
+    """Poll ``cond()`` every ``step`` s until it is true or ``timeout`` s pass; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step)
+    return cond()
 
 
 def start_navapp(*argv: str) -> subprocess.Popen:
