@@ -53,6 +53,13 @@ def _options(**changes) -> DicomWriteOptions:
     return DicomWriteOptions(**base)
 
 
+def _plane_of(ds) -> PlaneGeometry:
+    """The image plane the file's own DICOM attributes give (independent of the loader)."""
+    return PlaneGeometry.from_dicom_values(
+        ds.ImagePositionPatient, ds.ImageOrientationPatient, ds.PixelSpacing, ds.Rows, ds.Columns
+    )
+
+
 def _stored_values(path: str) -> np.ndarray:
     ds = pydicom.dcmread(path)
     return ds.pixel_array.astype(np.float64) * float(ds.RescaleSlope) + float(ds.RescaleIntercept)
@@ -102,13 +109,7 @@ def test_oblique_series_matches_the_dicom_pixel_formula(tmp_path):
     rng = np.random.default_rng(1)
     for path in paths:
         ds = pydicom.dcmread(path)
-        plane = PlaneGeometry.from_dicom_values(
-            ds.ImagePositionPatient,
-            ds.ImageOrientationPatient,
-            ds.PixelSpacing,
-            ds.Rows,
-            ds.Columns,
-        )
+        plane = _plane_of(ds)
         values = _stored_values(str(path))
         for _ in range(5):
             c, r = int(rng.integers(ds.Columns)), int(rng.integers(ds.Rows))
@@ -479,13 +480,7 @@ def test_gantry_tilt_gives_an_exact_sheared_affine(tmp_path):
     assert any("gantry tilt" in w for w in loaded.metadata.warnings)
     for path in paths:  # every file's pixel (c, r) is where the DICOM formula puts it
         ds = pydicom.dcmread(path)
-        plane = PlaneGeometry.from_dicom_values(
-            ds.ImagePositionPatient,
-            ds.ImageOrientationPatient,
-            ds.PixelSpacing,
-            ds.Rows,
-            ds.Columns,
-        )
+        plane = _plane_of(ds)
         point = plane.pixel_to_patient([7, 3])[0]
         assert loaded.value_at_lps(point) == pytest.approx(
             _stored_values(str(path))[3, 7], abs=1e-3
