@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from brp_spec import spec_allows
 
 from navapp.geometry import make_rigid, orthonormal_frame
 from navapp.igtl.connection import IgtlClient, IgtlServer
@@ -27,16 +28,6 @@ from navapp.robot.virtual_robot import VirtualRobot
 W = Workphase
 FAST = SpeedLimits(base_mm_s=200.0, angle_deg_s=200.0, insertion_mm_s=200.0)
 
-#: The spec's table (from -> may not go to), outside EMERGENCY.
-SPEC_FORBIDDEN = {
-    W.START_UP: {W.PLANNING, W.TARGETING, W.MOVE_TO_TARGET},
-    W.CALIBRATION: {W.TARGETING, W.MOVE_TO_TARGET},
-    W.PLANNING: {W.MOVE_TO_TARGET},
-    W.MANUAL: {W.CALIBRATION, W.PLANNING, W.TARGETING, W.MOVE_TO_TARGET},
-    W.STOP: {W.TARGETING, W.MOVE_TO_TARGET},
-    W.TARGETING: set(),
-    W.MOVE_TO_TARGET: set(),
-}
 PHASES = [
     W.START_UP,
     W.CALIBRATION,
@@ -129,9 +120,7 @@ def request(link: RobotLink, phase: Workphase):
 def test_transition_table(link, robot, current, requested):
     drive_to(link, robot, current)
     outcome = request(link, requested)
-    allowed = requested in (current, W.STOP, W.EMERGENCY) or (
-        requested not in SPEC_FORBIDDEN[current]
-    )
+    allowed = spec_allows(current, requested)
     if allowed:
         assert outcome.accepted, outcome.describe()
         assert robot.phase is requested

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import pytest
+from brp_spec import SPEC_FORBIDDEN, spec_allows
 
 from navapp.robot.protocol import (
     FORBIDDEN_TRANSITIONS,
@@ -20,23 +21,7 @@ from navapp.robot.protocol import (
 
 W = Workphase
 
-#: The spec's table, written out again here so a change to the module's copy is caught.
-SPEC_FORBIDDEN = {
-    W.START_UP: {W.PLANNING, W.TARGETING, W.MOVE_TO_TARGET},
-    W.CALIBRATION: {W.TARGETING, W.MOVE_TO_TARGET},
-    W.PLANNING: {W.MOVE_TO_TARGET},
-    W.MANUAL: {W.CALIBRATION, W.PLANNING, W.TARGETING, W.MOVE_TO_TARGET},
-    W.STOP: {W.TARGETING, W.MOVE_TO_TARGET},
-    W.TARGETING: set(),
-    W.MOVE_TO_TARGET: set(),
-}
 NON_EMERGENCY = [p for p in REQUESTABLE if p is not W.EMERGENCY]
-
-
-def expected_allowed(current: Workphase, requested: Workphase) -> bool:
-    if requested in (current, W.STOP, W.EMERGENCY):
-        return True
-    return requested not in SPEC_FORBIDDEN[current]
 
 
 @pytest.mark.parametrize(
@@ -44,7 +29,7 @@ def expected_allowed(current: Workphase, requested: Workphase) -> bool:
 )
 def test_table_outside_emergency(current, requested):
     v = transition_verdict(current, requested, calibrated=True)
-    assert v.allowed is expected_allowed(current, requested)
+    assert v.allowed is spec_allows(current, requested)
     assert v.code is (Code.OK if v.allowed else Code.ACCESS_DENIED)
     assert (v.current, v.requested) == (current, requested)
 
