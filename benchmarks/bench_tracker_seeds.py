@@ -13,7 +13,8 @@ visible needle reported ``tracked``, median ms per frame of ``step`` (wall clock
 core: ``cv2.setNumThreads(1)``, one BLAS thread) and, as the peer measured in the same
 run, the median ms of ``cv2.HoughLines`` over the whole thresholded frame
 (:class:`peers.OpenCVWholeFrame`, straight sequences only; curved: n/a) on the same
-frames, interleaved frame by frame so a load change hits both alike.
+frames in a second pass (``--interleave``: after navapp on every frame, so a load
+change hits both alike, but each then starts with caches the other has evicted).
 
 Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]``;
 prints a markdown table per configuration with the mean over seeds and the targets,
@@ -60,21 +61,28 @@ CONFIGURATIONS = (
 )
 
 
-def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool) -> dict:
-    """Simulate, write, read back, track (and the peer, interleaved); the scores."""
+def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool, interleave: bool) -> dict:
+    """Simulate, write, read back, track (then the peer, or interleaved); the scores."""
     seq = TrackingSequence.open(simulate_sequence(cfg).write(folder))
     frames = list(seq.frames())
     tracker = NeedleTracker(seq.kinematics)
     peer = OpenCVWholeFrame(seq.kinematics) if with_peer else None
     results, times, peer_times = [], [], []
+
+    def step_peer(frame):
+        t0 = time.perf_counter()
+        peer.step(frame)
+        peer_times.append((time.perf_counter() - t0) * 1e3)
+
     for frame in frames:
         t0 = time.perf_counter()
         results.append(tracker.step(frame))
         times.append((time.perf_counter() - t0) * 1e3)
-        if peer is not None:
-            t0 = time.perf_counter()
-            peer.step(frame)
-            peer_times.append((time.perf_counter() - t0) * 1e3)
+        if peer is not None and interleave:
+            step_peer(frame)
+    if peer is not None and not interleave:
+        for frame in frames:
+            step_peer(frame)
     report = evaluate(seq, results)
     return {
         "seed": cfg.seed,
@@ -100,6 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=220, help="frames per sequence (220)")
     ap.add_argument("--only", nargs="*", default=None, help="configuration names to run")
     ap.add_argument("--no-peer", action="store_true", help="skip the cv2.HoughLines peer")
+    ap.add_argument(
+        "--interleave",
+        action="store_true",
+        help="step the peer after navapp on every frame (caches cold for both) instead of "
+        "a separate pass over the same frames",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tracker_seeds.json"))
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
@@ -116,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             "load_average_at_start": list(os.getloadavg()),
         },
         "frames_per_sequence": args.frames,
+        "peer_interleaved": args.interleave,
         "seeds": args.seeds,
         "configurations": {},
     }
@@ -129,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             for seed in args.seeds:
                 cfg = replace(base, frames=args.frames, seed=seed)
                 folder = Path(tmp) / f"{name.replace(' ', '_')}_{seed}"
-                r = run_seed(cfg, folder, with_peer)
+                r = run_seed(cfg, folder, with_peer, args.interleave)
                 rows.append(r)
                 print(
                     f"{name:20s} seed {seed}: rmse {_f(r['tip_rmse_mm'])} mm, "
