@@ -1,7 +1,7 @@
 """The BRP link against programs built on the OpenIGTLink reference library, both ways.
 
-Two small C++ programs (sources below, compiled into a temporary folder with g++
-against ``libopenigtlink-dev``):
+Two small C++ programs (tests/igtl_peers/brp_navigation.cxx and brp_robot.cxx,
+compiled into a temporary folder with g++ against ``libopenigtlink-dev``):
 
 - ``brp_navigation`` plays the navigation side from a script against the
   :class:`VirtualRobot`: it sends STRING and TRANSFORM messages packed by the reference
@@ -16,12 +16,12 @@ Skipped, with the reason, when g++ or the library is missing.
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from igtl_peers.peers import Program, build, free_port
 
 from navapp.geometry import make_rigid, matrix_lps_to_ras, orthonormal_frame
 from navapp.robot.kinematics import JointState
@@ -31,297 +31,15 @@ from navapp.robot.virtual_robot import VirtualRobot
 
 pytestmark = pytest.mark.interop
 
-ROBOT_SOURCE = r"""
-// A minimal BRP robot written against the OpenIGTLink reference library: it accepts one
-// navigation client and answers every request the way the protocol promises (it accepts
-// everything; no state machine). Prints "GOT <type> <device> ..." for each request.
-// Usage: brp_robot PORT
-#include <cstdlib>
-#include <cstring>
-#include <iostream>
-#include <string>
 
-#include "igtlMessageHeader.h"
-#include "igtlServerSocket.h"
-#include "igtlStatusMessage.h"
-#include "igtlStringMessage.h"
-#include "igtlTransformMessage.h"
-
-static void SendString(igtl::Socket* s, const std::string& name, const std::string& text) {
-  igtl::StringMessage::Pointer m = igtl::StringMessage::New();
-  m->SetDeviceName(name.c_str());
-  m->SetString(text.c_str());
-  m->Pack();
-  s->Send(m->GetPackPointer(), m->GetPackSize());
-}
-
-static void SendStatus(igtl::Socket* s, const std::string& name, int code, const std::string& error) {
-  igtl::StatusMessage::Pointer m = igtl::StatusMessage::New();
-  m->SetDeviceName(name.c_str());
-  m->SetCode(code);
-  m->SetSubCode(0);
-  m->SetErrorName(error.c_str());
-  m->SetStatusString("");
-  m->Pack();
-  s->Send(m->GetPackPointer(), m->GetPackSize());
-}
-
-static void SendTransform(igtl::Socket* s, const std::string& name, igtl::Matrix4x4& mat) {
-  igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
-  m->SetDeviceName(name.c_str());
-  m->SetMatrix(mat);
-  m->Pack();
-  s->Send(m->GetPackPointer(), m->GetPackSize());
-}
-
-int main(int argc, char* argv[]) {
-  if (argc != 2) {
-    std::cerr << "usage: brp_robot PORT" << std::endl;
-    return 2;
-  }
-  igtl::ServerSocket::Pointer server = igtl::ServerSocket::New();
-  if (server->CreateServer(atoi(argv[1])) < 0) {
-    std::cerr << "cannot listen" << std::endl;
-    return 1;
-  }
-  std::cout << "LISTENING" << std::endl;
-  igtl::Socket::Pointer s;
-  while (!s) s = server->WaitForConnection(1000);
-  std::cout << "CONNECTED" << std::endl;
-  // The tip pose this robot always reports (RAS): a rotation about z and a translation.
-  igtl::Matrix4x4 tip;
-  igtl::IdentityMatrix(tip);
-  tip[0][0] = 0; tip[0][1] = -1; tip[1][0] = 1; tip[1][1] = 0;
-  tip[0][3] = 11; tip[1][3] = -22; tip[2][3] = 33;
-  while (true) {
-    igtl::MessageHeader::Pointer h = igtl::MessageHeader::New();
-    h->InitPack();
-    int r = s->Receive(h->GetPackPointer(), h->GetPackSize());
-    if (r != h->GetPackSize()) break;
-    h->Unpack();
-    std::string type = h->GetDeviceType();
-    std::string name = h->GetDeviceName();
-    if (type == "STRING") {
-      igtl::StringMessage::Pointer m = igtl::StringMessage::New();
-      m->SetMessageHeader(h);
-      m->AllocatePack();
-      s->Receive(m->GetPackBodyPointer(), m->GetPackBodySize());
-      if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) { std::cout << "CRCFAIL" << std::endl; continue; }
-      std::string text = m->GetString();
-      std::cout << "GOT STRING " << name << " " << text << std::endl;
-      if (name.compare(0, 4, "CMD_") == 0) {
-        std::string id = name.substr(4);
-        SendString(s, "ACK_" + id, text);
-        SendStatus(s, "CURRENT_STATUS", 1, text);
-        SendStatus(s, text, 1, "");
-      } else if (name == "CURRENT_POSITION") {
-        SendTransform(s, "CURRENT_POSITION", tip);
-        SendString(s, "IS_IN_TARGETING_POS", "1");
-        SendString(s, "HAS_REACHED_TARGET", "0");
-      } else {
-        SendStatus(s, "ACK_" + name, 0, "");
-      }
-    } else if (type == "TRANSFORM") {
-      igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
-      m->SetMessageHeader(h);
-      m->AllocatePack();
-      s->Receive(m->GetPackBodyPointer(), m->GetPackBodySize());
-      if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) { std::cout << "CRCFAIL" << std::endl; continue; }
-      igtl::Matrix4x4 mat;
-      m->GetMatrix(mat);
-      std::cout << "GOT TRANSFORM " << name;
-      for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 4; ++j) std::cout << " " << mat[i][j];
-      std::cout << std::endl;
-      std::string prefix = name.substr(0, name.find('_') + 1);
-      std::string id = name.substr(prefix.size());
-      if (prefix == "CLB_") {
-        SendTransform(s, "ACK_" + id, mat);
-        SendStatus(s, "CALIBRATION", 1, "");
-      } else if (prefix == "TGT_") {
-        SendTransform(s, "ACK_" + id, mat);
-        SendStatus(s, "TARGET", 1, "");
-        SendTransform(s, "REACHABLE_TARGET", mat);
-      } else if (prefix == "NPOS_") {
-        SendStatus(s, "ACK_" + id, 1, "REACHABLE");
-      }
-    } else {
-      s->Skip(h->GetBodySizeToRead(), 0);
-    }
-  }
-  s->CloseSocket();
-  return 0;
-}
-"""
-
-CLIENT_SOURCE = r"""
-// A scripted BRP navigation client written against the OpenIGTLink reference library.
-// Usage: brp_navigation HOST PORT < script
-// Script lines:  STRING <device> <text> <expect>
-//                TRANSFORM <device> <12 numbers: 3 rotation columns, translation (RAS)> <expect>
-// After sending a line's message it prints every received message ("RECV ...") until one
-// named <expect> arrives (or 3 s pass: "TIMEOUT <expect>"). CRC is checked on every message.
-#include <cstdlib>
-#include <cstring>
-#include <iostream>
-#include <sstream>
-#include <string>
-
-#include "igtlClientSocket.h"
-#include "igtlMessageHeader.h"
-#include "igtlStatusMessage.h"
-#include "igtlStringMessage.h"
-#include "igtlTransformMessage.h"
-
-static int ReceiveAll(igtl::Socket* s, void* data, int length) {
-  char* p = static_cast<char*>(data);
-  int got = 0;
-  while (got < length) {
-    int r = s->Receive(p + got, length - got);
-    if (r <= 0) return r;
-    got += r;
-  }
-  return got;
-}
-
-static std::string ReceiveOne(igtl::Socket* s, bool* timed_out) {
-  igtl::MessageHeader::Pointer header = igtl::MessageHeader::New();
-  header->InitPack();
-  int r = ReceiveAll(s, header->GetPackPointer(), header->GetPackSize());
-  *timed_out = (r < 0);
-  if (r <= 0) return "";
-  header->Unpack();
-  std::string type = header->GetDeviceType();
-  std::string name = header->GetDeviceName();
-  std::ostringstream out;
-  if (type == "STRING") {
-    igtl::StringMessage::Pointer m = igtl::StringMessage::New();
-    m->SetMessageHeader(header);
-    m->AllocatePack();
-    ReceiveAll(s, m->GetPackBodyPointer(), m->GetPackBodySize());
-    if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) return "CRCFAIL " + name;
-    out << "RECV STRING " << name << " " << m->GetString();
-  } else if (type == "STATUS") {
-    igtl::StatusMessage::Pointer m = igtl::StatusMessage::New();
-    m->SetMessageHeader(header);
-    m->AllocatePack();
-    ReceiveAll(s, m->GetPackBodyPointer(), m->GetPackBodySize());
-    if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) return "CRCFAIL " + name;
-    out << "RECV STATUS " << name << " " << m->GetCode() << " " << m->GetSubCode() << " ["
-        << m->GetErrorName() << "] [" << m->GetStatusString() << "]";
-  } else if (type == "TRANSFORM") {
-    igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
-    m->SetMessageHeader(header);
-    m->AllocatePack();
-    ReceiveAll(s, m->GetPackBodyPointer(), m->GetPackBodySize());
-    if (!(m->Unpack(1) & igtl::MessageHeader::UNPACK_BODY)) return "CRCFAIL " + name;
-    igtl::Matrix4x4 mat;
-    m->GetMatrix(mat);
-    out << "RECV TRANSFORM " << name;
-    for (int i = 0; i < 4; ++i)
-      for (int j = 0; j < 4; ++j) out << " " << mat[i][j];
-  } else {
-    s->Skip(header->GetBodySizeToRead(), 0);
-    out << "RECV " << type << " " << name;
-  }
-  return out.str();
-}
-
-int main(int argc, char* argv[]) {
-  if (argc != 3) {
-    std::cerr << "usage: brp_navigation HOST PORT < script" << std::endl;
-    return 2;
-  }
-  igtl::ClientSocket::Pointer socket = igtl::ClientSocket::New();
-  if (socket->ConnectToServer(argv[1], atoi(argv[2])) != 0) {
-    std::cerr << "cannot connect" << std::endl;
-    return 1;
-  }
-  socket->SetReceiveTimeout(3000);
-  std::string line;
-  while (std::getline(std::cin, line)) {
-    std::istringstream in(line);
-    std::string kind, device;
-    in >> kind >> device;
-    std::string expect;
-    if (kind == "STRING") {
-      std::string text;
-      in >> text >> expect;
-      igtl::StringMessage::Pointer m = igtl::StringMessage::New();
-      m->SetDeviceName(device.c_str());
-      m->SetString(text.c_str());
-      m->Pack();
-      socket->Send(m->GetPackPointer(), m->GetPackSize());
-    } else if (kind == "TRANSFORM") {
-      float v[12];
-      for (int i = 0; i < 12; ++i) in >> v[i];
-      in >> expect;
-      igtl::Matrix4x4 mat;
-      igtl::IdentityMatrix(mat);
-      for (int c = 0; c < 4; ++c)
-        for (int r = 0; r < 3; ++r) mat[r][c] = v[3 * c + r];
-      igtl::TransformMessage::Pointer m = igtl::TransformMessage::New();
-      m->SetDeviceName(device.c_str());
-      m->SetMatrix(mat);
-      m->Pack();
-      socket->Send(m->GetPackPointer(), m->GetPackSize());
-    } else {
-      continue;
-    }
-    std::cout << "SENT " << kind << " " << device << std::endl;
-    while (true) {
-      bool timed_out = false;
-      std::string got = ReceiveOne(socket, &timed_out);
-      if (got.empty()) {
-        std::cout << (timed_out ? "TIMEOUT " : "CLOSED ") << expect << std::endl;
-        break;
-      }
-      std::cout << got << std::endl;
-      std::istringstream parts(got);
-      std::string recv, type, name;
-      parts >> recv >> type >> name;
-      if (name == expect) break;
-    }
-  }
-  socket->CloseSocket();
-  return 0;
-}
-"""
-
-
-def _compile(folder: Path, name: str, source: str) -> Path:
-    gxx = shutil.which("g++")
-    if gxx is None:
-        pytest.skip("g++ is not installed")
-    if not Path("/usr/include/openigtlink/igtlStringMessage.h").exists():
-        pytest.skip("libopenigtlink-dev is not installed")
-    (folder / f"{name}.cxx").write_text(source)
-    exe = folder / name
-    build = subprocess.run(
-        [gxx, "-I/usr/include/openigtlink", f"{name}.cxx", "-o", str(exe), "-lOpenIGTLink"],
-        cwd=folder,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    if build.returncode != 0:
-        pytest.skip(f"cannot build {name}: {build.stderr[-400:]}")
-    return exe
+@pytest.fixture(scope="module")
+def brp_client() -> Path:
+    return build("brp_navigation.cxx")
 
 
 @pytest.fixture(scope="module")
-def cpp_folder(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("brp_cpp")
-
-
-@pytest.fixture(scope="module")
-def brp_client(cpp_folder) -> Path:
-    return _compile(cpp_folder, "brp_navigation", CLIENT_SOURCE)
-
-
-@pytest.fixture(scope="module")
-def brp_robot(cpp_folder) -> Path:
-    return _compile(cpp_folder, "brp_robot", ROBOT_SOURCE)
+def brp_robot() -> Path:
+    return build("brp_robot.cxx")
 
 
 def _wire(matrix_ras: np.ndarray) -> str:
@@ -428,17 +146,10 @@ def test_reference_navigation_client_drives_the_virtual_robot(brp_client, no_thr
 
 
 def test_robot_link_drives_a_reference_library_robot(brp_robot, no_thread_leak):
-    import socket
-    import threading
     import time
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    proc = subprocess.Popen([str(brp_robot), str(port)], stdout=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
-    reader.start()
+    port = free_port()
+    peer = Program([str(brp_robot), str(port)])
     link = RobotLink("127.0.0.1", port, timeout_s=3.0)
     try:
         deadline = time.monotonic() + 10
@@ -466,8 +177,9 @@ def test_robot_link_drives_a_reference_library_robot(brp_robot, no_thread_leak):
         assert link.stop().accepted
     finally:
         link.close()
-        proc.wait(timeout=10)
-        reader.join(5)
+        peer.proc.wait(timeout=10)
+        peer.stop()
+    lines = peer.output()
     got = [x.split()[:3] for x in lines if x.startswith("GOT")]
     kinds = [g[2].split("_")[0] for g in got]
     assert kinds == ["CMD", "CMD", "CLB", "TGT", "CURRENT", "NPOS", "CMD"]
