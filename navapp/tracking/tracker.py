@@ -528,20 +528,22 @@ class NeedleTracker:
         prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
         left_lv, right_lv = left_lv[ok], right_lv[ok]
         mid = len(rel) // 2
-        cuts = []
-        for side, level in ((-1, 0.5 * (floor + left_lv)), (1, 0.5 * (floor + right_lv))):
-            # walk outward from the centre: first sample at or above the level
-            idx = np.arange(mid, -1, -1) if side < 0 else np.arange(mid, len(rel))
-            seg = prof[:, idx]
-            above = seg >= level[:, None]
-            first = np.argmax(above, axis=1)
-            found = above[np.arange(len(first)), first] & (first > 0)
-            j1 = np.maximum(first, 1)
-            a = seg[np.arange(len(j1)), j1 - 1]
-            b = seg[np.arange(len(j1)), j1]
-            frac = np.clip((level - a) / np.maximum(b - a, 1e-12), 0.0, 1.0)
-            pos = (j1 - 1 + frac) * step * side
-            cuts.append(np.where(found, pos, np.nan))
+        n = len(floor)
+        # both sides at once (left rows first): walk outward from the centre to the
+        # first sample at or above half-way between the floor and that side's level
+        seg = np.concatenate([prof[:, mid::-1], prof[:, mid:]], axis=0)
+        level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
+        above = seg >= level[:, None]
+        first = np.argmax(above, axis=1)
+        r2 = np.arange(2 * n)
+        found = above[r2, first] & (first > 0)
+        j1 = np.maximum(first, 1)
+        a = seg[r2, j1 - 1]
+        b = seg[r2, j1]
+        frac = np.clip((level - a) / np.maximum(b - a, 1e-12), 0.0, 1.0)
+        pos = (j1 - 1 + frac) * step
+        cut = np.where(found, pos, np.nan)
+        cuts = (-cut[:n], cut[n:])
         width = cuts[1] - cuts[0]
         centre_off = 0.5 * (cuts[0] + cuts[1])
         good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
