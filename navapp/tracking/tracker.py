@@ -531,7 +531,11 @@ class NeedleTracker:
         n = len(floor)
         # both sides at once (left rows first): walk outward from the centre to the
         # first sample at or above half-way between the floor and that side's level
-        seg = np.concatenate([prof[:, mid::-1], prof[:, mid:]], axis=0)
+        left, right = prof[:, mid::-1], prof[:, mid:]
+        width_lr = max(left.shape[1], right.shape[1])
+        seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
+        seg[:n, : left.shape[1]] = left
+        seg[n:, : right.shape[1]] = right
         level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
         above = seg >= level[:, None]
         first = np.argmax(above, axis=1)
