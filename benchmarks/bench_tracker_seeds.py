@@ -30,7 +30,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -40,11 +39,15 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(HERE))
-
+# bench_tracking also puts the repository and benchmarks/ on sys.path.
+from bench_tracking import (  # noqa: E402
+    HERE,
+    SEQUENCES,
+    TARGETS,
+    accuracy_scores,
+    machine_info,
+    run_interleaved,
+)
 from peers import OpenCVWholeFrame  # noqa: E402
 
 from navapp.sequence import TrackingSequence  # noqa: E402
@@ -52,47 +55,25 @@ from navapp.tracking import NeedleTracker  # noqa: E402
 from navapp.tracking.evaluation import evaluate  # noqa: E402
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noqa: E402
 
-#: (name, config, RMSE target mm, median time target ms) per configuration.
-CONFIGURATIONS = (
-    ("thesis straight", SimulationConfig(), 0.3, 2.0),
-    ("thesis curved", SimulationConfig(curved=True), 0.5, 10.0),
-    ("realistic straight", SimulationConfig.realistic(), 0.8, 2.0),
-    ("realistic curved", SimulationConfig.realistic(curved=True), 1.2, 10.0),
-)
+#: (name, config, RMSE target mm, median time target ms) per configuration: the
+#: sequences and targets of bench_tracking.py.
+CONFIGURATIONS = tuple((name, cfg, *TARGETS[name]) for name, cfg in SEQUENCES)
 
 
 def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool, interleave: bool) -> dict:
     """Simulate, write, read back, track (then the peer, or interleaved); the scores."""
     seq = TrackingSequence.open(simulate_sequence(cfg).write(folder))
     frames = list(seq.frames())
-    tracker = NeedleTracker(seq.kinematics)
-    peer = OpenCVWholeFrame(seq.kinematics) if with_peer else None
-    results, times, peer_times = [], [], []
-
-    def step_peer(frame):
-        t0 = time.perf_counter()
-        peer.step(frame)
-        peer_times.append((time.perf_counter() - t0) * 1e3)
-
-    for frame in frames:
-        t0 = time.perf_counter()
-        results.append(tracker.step(frame))
-        times.append((time.perf_counter() - t0) * 1e3)
-        if peer is not None and interleave:
-            step_peer(frame)
-    if peer is not None and not interleave:
-        for frame in frames:
-            step_peer(frame)
-    report = evaluate(seq, results)
+    tracker = (NeedleTracker(seq.kinematics), 1)
+    peer = (OpenCVWholeFrame(seq.kinematics), 1) if with_peer else None
+    if peer is not None and interleave:
+        (results, times, _), (_, peer_times, _) = run_interleaved([tracker, peer], frames)
+    else:
+        [(results, times, _)] = run_interleaved([tracker], frames)
+        peer_times = run_interleaved([peer], frames)[0][1] if peer is not None else []
     return {
         "seed": cfg.seed,
-        "tip_rmse_mm": report.tip_rmse_mm,
-        "tip_p95_mm": report.tip_p95_mm,
-        "tip_max_mm": report.tip_max_mm,
-        "status_counts": report.status_counts,
-        "invisible_frames": report.invisible_frames,
-        "invisible_tracked": report.invisible_tracked,
-        "visible_lost": report.visible_lost,
+        **accuracy_scores(evaluate(seq, results)),
         "median_ms": float(np.median(times)),
         "peer_median_ms": float(np.median(peer_times)) if peer_times else None,
     }
@@ -121,14 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {
         "benchmark": "tracker_seeds",
         "command": "python benchmarks/bench_tracker_seeds.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "cv2": cv2.__version__,
-            "numpy": np.__version__,
-            "cpus": os.cpu_count(),
-            "load_average_at_start": list(os.getloadavg()),
-        },
+        "machine": machine_info(),
         "frames_per_sequence": args.frames,
         "peer_interleaved": args.interleave,
         "seeds": args.seeds,

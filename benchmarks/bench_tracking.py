@@ -100,24 +100,45 @@ def run_interleaved(trackers, frames):
     return out
 
 
-def score(seq, results, times, cpu_times, skip_missing: bool) -> dict:
-    report = evaluate(seq, results, skip_missing=skip_missing)
+def accuracy_scores(report) -> dict:
+    """Tip error (mm, visible frames) and status counts of an ``EvaluationReport``."""
     return {
-        "frames": len(results),
         "tip_rmse_mm": report.tip_rmse_mm,
         "tip_p95_mm": report.tip_p95_mm,
         "tip_max_mm": report.tip_max_mm,
-        "tip_frames": report.tip_frames,
-        "tip_along_mean_mm": report.tip_along_mean_mm,
-        "tip_lateral_rmse_mm": report.tip_lateral_rmse_mm,
         "status_counts": report.status_counts,
         "invisible_frames": report.invisible_frames,
         "invisible_tracked": report.invisible_tracked,
         "visible_lost": report.visible_lost,
+    }
+
+
+def score(seq, results, times, cpu_times, skip_missing: bool) -> dict:
+    report = evaluate(seq, results, skip_missing=skip_missing)
+    return {
+        "frames": len(results),
+        **accuracy_scores(report),
+        "tip_frames": report.tip_frames,
+        "tip_along_mean_mm": report.tip_along_mean_mm,
+        "tip_lateral_rmse_mm": report.tip_lateral_rmse_mm,
         "median_ms": float(np.median(times)) if times else None,
         "p95_ms": float(np.percentile(times, 95)) if times else None,
         "median_cpu_ms": float(np.median(cpu_times)) if cpu_times else None,
         "parameters": [p.to_dict() for p in report.parameters],
+    }
+
+
+def machine_info() -> dict:
+    """Python, platform, library versions, thread settings, CPUs and the load now."""
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cv2": cv2.__version__,
+        "numpy": np.__version__,
+        "threads": "cv2.setNumThreads(1), OMP/OPENBLAS/MKL_NUM_THREADS=1",
+        "cpus": os.cpu_count(),
+        "load_average_at_start": list(os.getloadavg()),
     }
 
 
@@ -147,16 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {
         "benchmark": "tracking",
         "command": "python benchmarks/bench_tracking.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cv2": cv2.__version__,
-            "numpy": np.__version__,
-            "threads": "cv2.setNumThreads(1), OMP/OPENBLAS/MKL_NUM_THREADS=1",
-            "cpus": os.cpu_count(),
-            "load_average_at_start": list(os.getloadavg()),
-        },
+        "machine": machine_info(),
         "frames_per_sequence": frames_n,
         "seed": args.seed,
         "sequences": {},
