@@ -1,4 +1,4 @@
-"""Helpers shared by the link benchmarks (bench_igtl.py, bench_robot.py).
+"""Helpers shared by the benchmarks (bench_igtl, bench_robot, bench_scene, bench_ui).
 
 Imported as ``_common`` by scripts run from ``benchmarks/`` (their folder is on
 ``sys.path``). Timings are in milliseconds in the summaries.

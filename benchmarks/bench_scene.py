@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -34,6 +33,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from _common import summarise  # noqa: E402
 
 from navapp.geometry import ras_to_lps  # noqa: E402
 from navapp.imaging.volume import Volume  # noqa: E402
@@ -60,16 +61,6 @@ def slice_points(n: int) -> np.ndarray:
     """RAS points wandering around the volume centre (each differs from the last)."""
     t = np.arange(n)
     return np.column_stack([20 * np.sin(t * 0.7), 15 * np.cos(t * 0.5), 30 * np.sin(t * 0.3)])
-
-
-def summarise(samples_s: list[float]) -> dict:
-    ms = sorted(s * 1e3 for s in samples_s)
-    return {
-        "n": len(ms),
-        "median_ms": statistics.median(ms),
-        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
-        "min_ms": ms[0],
-    }
 
 
 def plane_grids(scene: Scene, point) -> list[np.ndarray]:

@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -36,18 +35,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from _common import summarise  # noqa: E402
+
 from navapp.geometry import lps_to_ras  # noqa: E402
 from navapp.imaging import load_demo_volume  # noqa: E402
 from navapp.scene import VIEW_NAMES, Scene  # noqa: E402
-
-
-def summarise(samples_s: list[float]) -> dict:
-    ms = sorted(s * 1e3 for s in samples_s)
-    return {
-        "n": len(ms),
-        "median_ms": statistics.median(ms),
-        "p95_ms": ms[int(0.95 * (len(ms) - 1))],
-    }
 
 
 def offsets(n: int) -> np.ndarray:
