@@ -66,10 +66,26 @@ class _Relay(QObject):
         self.call.emit(fn, value)
 
 
-class RobotController:
-    """The robot link of the window (see the module docstring)."""
+_LINK_STATES = {
+    "connected": LinkState.CONNECTED,
+    "connecting": LinkState.CONNECTING,
+    "stale": LinkState.STALE,
+    "disconnected": LinkState.CONNECTING,  # the client reconnects by itself
+}
+
+
+class _LinkController:
+    """What the robot and scanner controllers share: one link at a time, its status in the
+    session, its requests on a serial worker, its threads stopped on shutdown.
+
+    A subclass names its peer (``NAME``, ``THREAD_NAME``), reads and writes its session
+    status (``_status``, ``_set_status``), opens its link (``_open``) and subscribes to
+    it (``_listen``).
+    """
 
     CONNECT_TIMEOUT_S = 5.0
+    NAME = ""
+    THREAD_NAME = ""
 
     def __init__(self, window: MainWindow, relay: _Relay) -> None:
         self.window = window
@@ -78,50 +94,53 @@ class RobotController:
         self.link: Any = None
         self._executor: SerialExecutor | None = None
         self._removers: list = []
-        self._closers: list[threading.Thread] = []
-        self._emergency_threads: list[threading.Thread] = []
+        self._side_threads: list[threading.Thread] = []
+
+    def _status(self) -> LinkStatus:
+        raise NotImplementedError
+
+    def _set_status(self, status: LinkStatus) -> None:
+        raise NotImplementedError
+
+    def _open(self, host: str, port: int) -> Any:
+        raise NotImplementedError
+
+    def _listen(self, link, post) -> list:
+        """Subscribe to ``link`` through ``post`` (queued); returns the remove callables."""
+        raise NotImplementedError
+
+    def _connected_job(self, link) -> None:
+        """Runs on the worker after a successful connect (before the status says so)."""
+
+    def _connected(self, link) -> None:
+        """Runs on the GUI thread once the status says connected."""
 
     # ------------------------------------------------------------ connection
     @property
     def connected(self) -> bool:
-        return self.link is not None and self.session.robot_link.state is LinkState.CONNECTED
+        return self.link is not None and self._status().state is LinkState.CONNECTED
 
     def _jobs(self) -> SerialExecutor:
         if self._executor is None:
-            self._executor = SerialExecutor("robot-commands")
+            self._executor = SerialExecutor(self.THREAD_NAME)
         return self._executor
+
+    def _spawn(self, target, name: str) -> None:
+        """Run ``target`` on a short daemon thread, joined on shutdown."""
+        self._side_threads = [t for t in self._side_threads if t.is_alive()]
+        thread = threading.Thread(target=target, name=name, daemon=True)
+        self._side_threads.append(thread)
+        thread.start()
 
     def connect_to(self, host: str, port: int) -> None:
         """Connect (off the GUI thread); the link state shows in the session."""
-        from navapp.robot.link import RobotLink
-
         if self.link is not None:
             self.disconnect()
         host = host or "127.0.0.1"
-        self.session.set_robot_link(LinkStatus(LinkState.CONNECTING, host, int(port)))
-        link = RobotLink(host, int(port), timeout_s=2.0, poll_rate_hz=5.0)
+        self._set_status(LinkStatus(LinkState.CONNECTING, host, int(port)))
+        link = self._open(host, int(port))
         self.link = link
-        post = self.relay.post
-        self._removers = [
-            link.add_phase_listener(lambda phase: post(self._on_phase, (link, phase))),
-            link.add_position_listener(lambda pos: post(self._on_position, (link, pos))),
-            link.add_log_listener(lambda entry: post(self._on_log, (link, entry))),
-            link.add_state_listener(lambda state: post(self._on_state, (link, state))),
-        ]
-
-        def done(ok, error) -> None:
-            if link is not self.link:
-                return
-            if ok:
-                self.session.set_robot_link(LinkStatus(LinkState.CONNECTED, host, int(port)))
-                link.start_polling()  # position polls never move the robot
-            else:
-                reason = str(error) if error else "no answer"
-                self._drop_link()
-                self.session.set_robot_link(LinkStatus(LinkState.ERROR, host, int(port), reason))
-                self.window.show_error(
-                    "Robot link", f"Cannot connect to the robot at {host}:{port}: {reason}"
-                )
+        self._removers = self._listen(link, self.relay.post)
 
         timeout = self.CONNECT_TIMEOUT_S
 
@@ -130,17 +149,33 @@ class RobotController:
             if link is not self.link:  # cancelled meanwhile: make sure it stays closed
                 link.close()
                 return False
+            if ok:
+                self._connected_job(link)
             return ok
+
+        def done(ok, error) -> None:
+            if link is not self.link:
+                return
+            if ok:
+                self._set_status(LinkStatus(LinkState.CONNECTED, host, int(port)))
+                self._connected(link)
+            else:
+                reason = str(error) if error else "no answer"
+                self._drop_link()
+                self._set_status(LinkStatus(LinkState.ERROR, host, int(port), reason))
+                self.window.show_error(
+                    f"{self.NAME.capitalize()} link",
+                    f"Cannot connect to the {self.NAME} at {host}:{port}: {reason}",
+                )
 
         self._jobs().submit(connect, done)
 
     def disconnect(self) -> None:
-        link = self.link
-        if link is None:
+        if self.link is None:
             return
         self._drop_link()
-        status = self.session.robot_link
-        self.session.set_robot_link(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
+        status = self._status()
+        self._set_status(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
 
     def _drop_link(self) -> None:
         for remove in self._removers:
@@ -149,10 +184,72 @@ class RobotController:
         link, self.link = self.link, None
         if link is not None:
             # Closed from its own thread, so that a connect still waiting gives up at once.
-            self._closers = [t for t in self._closers if t.is_alive()]
-            closer = threading.Thread(target=link.close, name="link-close", daemon=True)
-            closer.start()
-            self._closers.append(closer)
+            self._spawn(link.close, "link-close")
+
+    def _on_state(self, value) -> None:
+        link, state = value
+        if link is not self.link:
+            return
+        current = self._status()
+        if current.state is LinkState.CONNECTING and state.value != "connected":
+            return  # the connect job decides
+        message = "reconnecting" if state.value == "disconnected" else ""
+        self._set_status(LinkStatus(_LINK_STATES[state.value], current.host, current.port, message))
+
+    def wait_idle(self, timeout_s: float = 10.0) -> bool:
+        """True when no request is queued or running (for tests and the demo)."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while self._executor is not None and self._executor.busy:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        link = self.link
+        for remove in self._removers:
+            remove()
+        self._removers = []
+        self.link = None
+        for thread in self._side_threads:
+            thread.join(timeout_s)
+        self._side_threads = []
+        if self._executor is not None:
+            self._executor.shutdown(timeout_s)
+            self._executor = None
+        if link is not None:
+            link.close()
+
+
+class RobotController(_LinkController):
+    """The robot link of the window (see the module docstring)."""
+
+    NAME = "robot"
+    THREAD_NAME = "robot-commands"
+
+    def _status(self) -> LinkStatus:
+        return self.session.robot_link
+
+    def _set_status(self, status: LinkStatus) -> None:
+        self.session.set_robot_link(status)
+
+    def _open(self, host: str, port: int):
+        from navapp.robot.link import RobotLink
+
+        return RobotLink(host, port, timeout_s=2.0, poll_rate_hz=5.0)
+
+    def _listen(self, link, post) -> list:
+        return [
+            link.add_phase_listener(lambda phase: post(self._on_phase, (link, phase))),
+            link.add_position_listener(lambda pos: post(self._on_position, (link, pos))),
+            link.add_log_listener(lambda entry: post(self._on_log, (link, entry))),
+            link.add_state_listener(lambda state: post(self._on_state, (link, state))),
+        ]
+
+    def _connected(self, link) -> None:
+        link.start_polling()  # position polls never move the robot
 
     # ------------------------------------------------------------ link events (GUI thread)
     def _on_phase(self, value) -> None:
@@ -171,22 +268,6 @@ class RobotController:
         link, entry = value
         if link is self.link:
             self.session.add_log("robot", entry.kind, entry.text, entry.code, time_s=entry.time_s)
-
-    def _on_state(self, value) -> None:
-        link, state = value
-        if link is not self.link:
-            return
-        current = self.session.robot_link
-        if current.state is LinkState.CONNECTING and state.value != "connected":
-            return  # the connect job decides
-        mapped = {
-            "connected": LinkState.CONNECTED,
-            "connecting": LinkState.CONNECTING,
-            "stale": LinkState.STALE,
-            "disconnected": LinkState.CONNECTING,  # the client reconnects by itself
-        }[state.value]
-        message = "reconnecting" if state.value == "disconnected" else ""
-        self.session.set_robot_link(LinkStatus(mapped, current.host, current.port, message))
 
     # ------------------------------------------------------------ requests
     def _require_link(self, what: str) -> bool:
@@ -247,10 +328,7 @@ class RobotController:
                 return
             self.relay.post(lambda o: self._phase_done("EMERGENCY", o, None), outcome)
 
-        thread = threading.Thread(target=send, name="robot-emergency", daemon=True)
-        self._emergency_threads = [t for t in self._emergency_threads if t.is_alive()]
-        self._emergency_threads.append(thread)
-        thread.start()
+        self._spawn(send, "robot-emergency")
 
     def send_target(self, pose_lps: np.ndarray, for_plan: bool = True, on_verdict=None) -> None:
         """PLANNING and TARGETING when not there yet (phases that move nothing), then TGT_.
@@ -328,120 +406,38 @@ class RobotController:
 
         self._jobs().submit(job, done)
 
-    def wait_idle(self, timeout_s: float = 10.0) -> bool:
-        """True when no request is queued or running (for tests and the demo)."""
-        import time
 
-        deadline = time.monotonic() + timeout_s
-        while self._executor is not None and self._executor.busy:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.01)
-        return True
-
-    def shutdown(self, timeout_s: float = 10.0) -> None:
-        link = self.link
-        for remove in self._removers:
-            remove()
-        self._removers = []
-        self.link = None
-        for thread in self._emergency_threads + self._closers:
-            thread.join(timeout_s)
-        self._emergency_threads = []
-        self._closers = []
-        if self._executor is not None:
-            self._executor.shutdown(timeout_s)
-            self._executor = None
-        if link is not None:
-            link.close()
-
-
-class ScannerController:
+class ScannerController(_LinkController):
     """The scanner link of the window: frames in (drawn at their pose in 3D), scan plane and
     START/STOP_SEQUENCE out, on a serial worker like the robot's."""
 
-    CONNECT_TIMEOUT_S = 5.0
+    NAME = "scanner"
+    THREAD_NAME = "scanner-commands"
 
     def __init__(self, window: MainWindow, relay: _Relay) -> None:
-        self.window = window
-        self.session = window.session
-        self.relay = relay
-        self.link: Any = None
+        super().__init__(window, relay)
         self.frames_received = 0
-        self._executor: SerialExecutor | None = None
-        self._removers: list = []
-        self._closers: list[threading.Thread] = []
 
-    def _jobs(self) -> SerialExecutor:
-        if self._executor is None:
-            self._executor = SerialExecutor("scanner-commands")
-        return self._executor
+    def _status(self) -> LinkStatus:
+        return self.session.scanner_link
 
-    @property
-    def connected(self) -> bool:
-        return self.link is not None and self.session.scanner_link.state is LinkState.CONNECTED
+    def _set_status(self, status: LinkStatus) -> None:
+        self.session.set_scanner_link(status)
 
-    def connect_to(self, host: str, port: int) -> None:
+    def _open(self, host: str, port: int):
         from navapp.scanner import ScannerLink
 
-        if self.link is not None:
-            self.disconnect()
-        host = host or "127.0.0.1"
-        self.session.set_scanner_link(LinkStatus(LinkState.CONNECTING, host, int(port)))
-        link = ScannerLink(host, int(port))
-        self.link = link
-        post = self.relay.post
-        self._removers = [
+        return ScannerLink(host, port)
+
+    def _listen(self, link, post) -> list:
+        return [
             link.add_frame_listener(lambda frame: post(self._on_frame, (link, frame))),
             link.add_log_listener(lambda kind, text: post(self._on_log, (link, kind, text))),
             link.add_state_listener(lambda state: post(self._on_state, (link, state))),
         ]
 
-        timeout = self.CONNECT_TIMEOUT_S
-
-        def connect_and_start():
-            ok = link.connect(timeout=timeout)
-            if link is not self.link:  # cancelled meanwhile: make sure it stays closed
-                link.close()
-                return False
-            if not ok:
-                return False
-            link.start_up()
-            return True
-
-        def done(ok, error) -> None:
-            if link is not self.link:
-                return
-            if ok:
-                self.session.set_scanner_link(LinkStatus(LinkState.CONNECTED, host, int(port)))
-            else:
-                reason = str(error) if error else "no answer"
-                self._drop_link()
-                self.session.set_scanner_link(LinkStatus(LinkState.ERROR, host, int(port), reason))
-                self.window.show_error(
-                    "Scanner link", f"Cannot connect to the scanner at {host}:{port}: {reason}"
-                )
-
-        self._jobs().submit(connect_and_start, done)
-
-    def disconnect(self) -> None:
-        if self.link is None:
-            return
-        self._drop_link()
-        status = self.session.scanner_link
-        self.session.set_scanner_link(LinkStatus(LinkState.DISCONNECTED, status.host, status.port))
-
-    def _drop_link(self) -> None:
-        for remove in self._removers:
-            remove()
-        self._removers = []
-        link, self.link = self.link, None
-        if link is not None:
-            # Closed from its own thread, so that a connect still waiting gives up at once.
-            self._closers = [t for t in self._closers if t.is_alive()]
-            closer = threading.Thread(target=link.close, name="link-close", daemon=True)
-            closer.start()
-            self._closers.append(closer)
+    def _connected_job(self, link) -> None:
+        link.start_up()
 
     def _require_link(self, what: str) -> bool:
         if not self.connected:
@@ -481,10 +477,7 @@ class ScannerController:
         across = orthonormal_frame(along)[:, 0]
         centre = (plan.target_lps + plan.entry_lps) / 2.0
         plane = PlaneGeometry.from_centre(centre, along, across, (1.0, 1.0), 160, 160)
-        sent = self.link.send_plane(plane, 0)
-        if not sent:
-            self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")
-        return sent
+        return self._send_plane(plane)
 
     def send_plane_along_needle(self, guide_pose_lps, length_mm: float) -> bool:
         """PLANE_0 through the robot's needle axis (guide exit pose, LPS 4x4), rows along it."""
@@ -494,6 +487,9 @@ class ScannerController:
 
         pose = np.asarray(guide_pose_lps, dtype=np.float64)
         plane = scan_plane_along(pose[:3, 3], pose[:3, 2], length_mm, across_lps=pose[:3, 0])
+        return self._send_plane(plane)
+
+    def _send_plane(self, plane) -> bool:
         sent = self.link.send_plane(plane, 0)
         if not sent:
             self.window.show_error("Scan plane", "PLANE_0 not sent: the scanner link is down")
@@ -512,47 +508,6 @@ class ScannerController:
         link, kind, text = value
         if link is self.link:
             self.session.add_log("scanner", kind, text)
-
-    def _on_state(self, value) -> None:
-        link, state = value
-        if link is not self.link:
-            return
-        current = self.session.scanner_link
-        if current.state is LinkState.CONNECTING and state.value != "connected":
-            return
-        mapped = {
-            "connected": LinkState.CONNECTED,
-            "connecting": LinkState.CONNECTING,
-            "stale": LinkState.STALE,
-            "disconnected": LinkState.CONNECTING,
-        }[state.value]
-        message = "reconnecting" if state.value == "disconnected" else ""
-        self.session.set_scanner_link(LinkStatus(mapped, current.host, current.port, message))
-
-    def wait_idle(self, timeout_s: float = 10.0) -> bool:
-        import time
-
-        deadline = time.monotonic() + timeout_s
-        while self._executor is not None and self._executor.busy:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.01)
-        return True
-
-    def shutdown(self, timeout_s: float = 10.0) -> None:
-        link = self.link
-        for remove in self._removers:
-            remove()
-        self._removers = []
-        self.link = None
-        for thread in self._closers:
-            thread.join(timeout_s)
-        self._closers = []
-        if self._executor is not None:
-            self._executor.shutdown(timeout_s)
-            self._executor = None
-        if link is not None:
-            link.close()
 
 
 class Simulators:
