@@ -525,6 +525,20 @@ class Simulators:
             self.scanner.port if self.scanner is not None else None,
         )
 
+    def _connect(self, box, port: int, connect_window) -> None:
+        """Point a Main-tab link box at a simulator on loopback and connect the window to it."""
+        box.port.setValue(port)
+        box.host.setText("127.0.0.1")
+        connect_window("127.0.0.1", port)
+
+    def _stop(self, simulator, status: LinkStatus, disconnect_window, name: str) -> None:
+        """Stop a simulator, disconnecting the window first when its link is to it."""
+        if status.port == simulator.port and status.state is not LinkState.DISCONNECTED:
+            disconnect_window()
+        simulator.stop()
+        self.window.session.add_log("app", "info", f"{name} stopped")
+        self._show()
+
     def toggle_robot(self, port: int = 0, connect: bool = True) -> None:
         if self.robot is None:
             self.start_robot(port, connect)
@@ -542,22 +556,17 @@ class Simulators:
             )
         self._show()
         if connect:
-            box = self.window.main_tab.robot_link
-            box.port.setValue(self.robot.port)
-            box.host.setText("127.0.0.1")
-            self.window.connect_robot("127.0.0.1", self.robot.port)
+            self._connect(
+                self.window.main_tab.robot_link, self.robot.port, self.window.connect_robot
+            )
         return self.robot.port
 
     def stop_robot(self) -> None:
         robot, self.robot = self.robot, None
-        if robot is None:
-            return
-        status = self.window.session.robot_link
-        if status.port == robot.port and status.state is not LinkState.DISCONNECTED:
-            self.window.disconnect_robot()
-        robot.stop()
-        self.window.session.add_log("app", "info", "virtual robot stopped")
-        self._show()
+        if robot is not None:
+            self._stop(
+                robot, self.window.session.robot_link, self.window.disconnect_robot, "virtual robot"
+            )
 
     def insert_needle(self) -> None:
         """Simulated insertion to the target (virtual robot, MOVE_TO_TARGET, aligned)."""
@@ -604,22 +613,20 @@ class Simulators:
             )
         self._show()
         if connect:
-            box = self.window.main_tab.scanner_link
-            box.port.setValue(self.scanner.port)
-            box.host.setText("127.0.0.1")
-            self.window.connect_scanner("127.0.0.1", self.scanner.port)
+            self._connect(
+                self.window.main_tab.scanner_link, self.scanner.port, self.window.connect_scanner
+            )
         return self.scanner.port
 
     def stop_scanner(self) -> None:
         scanner, self.scanner = self.scanner, None
-        if scanner is None:
-            return
-        status = self.window.session.scanner_link
-        if status.port == scanner.port and status.state is not LinkState.DISCONNECTED:
-            self.window.disconnect_scanner()
-        scanner.stop()
-        self.window.session.add_log("app", "info", "simulated scanner stopped")
-        self._show()
+        if scanner is not None:
+            self._stop(
+                scanner,
+                self.window.session.scanner_link,
+                self.window.disconnect_scanner,
+                "simulated scanner",
+            )
 
     def shutdown(self) -> None:
         """Stop both simulators (their threads are joined)."""
