@@ -6,10 +6,15 @@ Imported as ``_common`` by scripts run from ``benchmarks/`` (their folder is on
 
 from __future__ import annotations
 
+import json
 import socket
 import statistics
+import sys
 import threading
 import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def summarise(samples_s: list[float]) -> dict:
@@ -21,6 +26,20 @@ def summarise(samples_s: list[float]) -> dict:
         "p95_ms": ms[int(0.95 * (len(ms) - 1))],
         "min_ms": ms[0],
     }
+
+
+def write_results(path: Path, data: dict, file=None) -> None:
+    """Write ``data`` to ``path`` as indented JSON (folder created) and print where.
+
+    The path is printed relative to the repository when it lies inside it, on
+    ``file`` (standard output by default).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2) + "\n")
+    where = path.resolve()
+    shown = where.relative_to(ROOT) if where.is_relative_to(ROOT) else path
+    print(f"\nwrote {shown}", file=file or sys.stdout)
 
 
 def free_port() -> int:

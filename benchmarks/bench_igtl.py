@@ -22,7 +22,6 @@ writes ``benchmarks/results/igtl.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import platform
@@ -39,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _common import free_port, pyigtl_string_exchange, summarise  # noqa: E402
+from _common import free_port, pyigtl_string_exchange, summarise, write_results  # noqa: E402
 
 from navapp.geometry import PlaneGeometry  # noqa: E402
 from navapp.igtl import (  # noqa: E402
@@ -394,10 +393,7 @@ def main(argv: list[str]) -> int:
     table = "\n".join(lines)
     print(table)
     results["table_markdown"] = table
-    out = ROOT / "benchmarks" / "results" / "igtl.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwrote {out.relative_to(ROOT)}", file=sys.stderr)
+    write_results(ROOT / "benchmarks" / "results" / "igtl.json", results, file=sys.stderr)
     return 0
 
 

@@ -25,7 +25,6 @@ markdown table and writes ``benchmarks/results/imaging.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -38,6 +37,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from _common import write_results  # noqa: E402
 
 from navapp.imaging import (  # noqa: E402
     DicomWriteOptions,
@@ -176,30 +177,24 @@ def main(argv: list[str]) -> int:
             f"{max(result['per_round_ratio']):.2f}"
         )
 
-    out = ROOT / "benchmarks" / "results" / "imaging.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
     import SimpleITK as sitk
 
-    out.write_text(
-        json.dumps(
-            {
-                "benchmark": "DICOM series load, navapp.imaging.load_volume vs SimpleITK ImageSeriesReader",
-                "shape_kji": list(SHAPE),
-                "files": k,
-                "rounds": rounds,
-                "target_seconds": TARGET_SECONDS,
-                "cases": cases,
-                "target_met": all(c["target_met"] for c in cases.values()),
-                "simpleitk_version": sitk.Version.VersionString(),
-                "python": platform.python_version(),
-                "machine": platform.machine(),
-                "cpus": os.cpu_count(),
-            },
-            indent=2,
-        )
-        + "\n"
+    write_results(
+        ROOT / "benchmarks" / "results" / "imaging.json",
+        {
+            "benchmark": "DICOM series load, navapp.imaging.load_volume vs SimpleITK ImageSeriesReader",
+            "shape_kji": list(SHAPE),
+            "files": k,
+            "rounds": rounds,
+            "target_seconds": TARGET_SECONDS,
+            "cases": cases,
+            "target_met": all(c["target_met"] for c in cases.values()),
+            "simpleitk_version": sitk.Version.VersionString(),
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+        },
     )
-    print(f"\nwrote {out.relative_to(ROOT)}")
     return 0
 
 

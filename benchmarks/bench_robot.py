@@ -17,7 +17,6 @@ writes ``benchmarks/results/robot.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import platform
@@ -30,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _common import pyigtl_string_exchange, summarise  # noqa: E402
+from _common import pyigtl_string_exchange, summarise, write_results  # noqa: E402
 
 from navapp.geometry import PlaneGeometry, normalize  # noqa: E402
 from navapp.imaging.phantom import make_phantom  # noqa: E402
@@ -209,10 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "reslice_256": {"navapp": ours, "vtk": theirs, "max_abs_difference": max_diff},
         "quick": args.quick,
     }
-    out = ROOT / "benchmarks" / "results" / "robot.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\nwrote {out.relative_to(ROOT)}")
+    write_results(ROOT / "benchmarks" / "results" / "robot.json", result)
     return 0
 
 

@@ -22,7 +22,6 @@ writes ``benchmarks/results/scene.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -34,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _common import summarise  # noqa: E402
+from _common import summarise, write_results  # noqa: E402
 
 from navapp.geometry import ras_to_lps  # noqa: E402
 from navapp.imaging.volume import Volume  # noqa: E402
@@ -275,10 +274,7 @@ def main(argv: list[str] | None = None) -> int:
             f"|navapp - SimpleITK| {c['same_work_check']['median_abs_diff_vs_simpleitk']:.3g} "
             f"(voxel std {c['same_work_check']['voxel_value_std']:.0f})"
         )
-    out = ROOT / "benchmarks" / "results" / "scene.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwrote {out.relative_to(ROOT)}")
+    write_results(ROOT / "benchmarks" / "results" / "scene.json", results)
     return 0
 
 

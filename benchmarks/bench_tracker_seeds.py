@@ -29,7 +29,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -38,6 +37,7 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from _common import write_results  # noqa: E402
 
 # bench_tracking also puts the repository and benchmarks/ on sys.path.
 from bench_tracking import (  # noqa: E402
@@ -198,9 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     for t in tables:
         print(t)
     out_path = Path(args.out)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"\nwrote {out_path}")
+    write_results(out_path, out)
     return 0
 
 

@@ -30,7 +30,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -46,6 +45,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
+from _common import write_results  # noqa: E402
 from peers import OpenCVWholeFrame, SkimageBounded  # noqa: E402
 
 from navapp.sequence import TrackingSequence  # noqa: E402
@@ -288,9 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     out_path = Path(
         args.out or HERE / "results" / ("tracking-quick.json" if args.quick else "tracking.json")
     )
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"\nwrote {out_path}")
+    write_results(out_path, out)
     return 0
 
 

@@ -19,7 +19,6 @@ writes ``benchmarks/results/ui.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -35,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from _common import summarise  # noqa: E402
+from _common import summarise, write_results  # noqa: E402
 
 from navapp.geometry import lps_to_ras  # noqa: E402
 from navapp.imaging import load_demo_volume  # noqa: E402
@@ -140,10 +139,7 @@ def main(argv: list[str]) -> int:
         print(
             f"| {label} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | {r['median_ms'] / peer_ms:.2f} |"
         )
-    out = ROOT / "benchmarks" / "results" / "ui.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"\nwritten {out}")
+    write_results(ROOT / "benchmarks" / "results" / "ui.json", results)
     return 0
 
 
