@@ -83,6 +83,15 @@ def _f(v, fmt=".3f"):
     return "n/a" if v is None else format(v, fmt)
 
 
+def _time_cells(r: dict) -> str:
+    """The median, peer median and peer / navapp cells that end a table row."""
+    ratio = r["peer_median_ms"] / r["median_ms"] if r["peer_median_ms"] is not None else None
+    return (
+        f"| {_f(r['median_ms'], '.2f')} | {_f(r['peer_median_ms'], '.2f')} "
+        f"| {_f(ratio, '.1f')}{'x' if ratio is not None else ''} |"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
@@ -155,28 +164,16 @@ def main(argv: list[str] | None = None) -> int:
             ]
             for r in rows:
                 c = r["status_counts"]
-                ratio = (
-                    r["peer_median_ms"] / r["median_ms"]
-                    if r["peer_median_ms"] is not None
-                    else None
-                )
                 lines.append(
                     f"| {r['seed']} | {_f(r['tip_rmse_mm'])} | {_f(r['tip_p95_mm'])} "
                     f"| {_f(r['tip_max_mm'])} | {c.get('tracked', 0)}/{c.get('predicted', 0)}/"
                     f"{c.get('lost', 0)} | {r['invisible_tracked']}/{r['invisible_frames']} "
-                    f"| {_f(r['median_ms'], '.2f')} | {_f(r['peer_median_ms'], '.2f')} "
-                    f"| {_f(ratio, '.1f')}{'x' if ratio is not None else ''} |"
+                    + _time_cells(r)
                 )
-            m_ratio = (
-                mean["peer_median_ms"] / mean["median_ms"]
-                if mean["peer_median_ms"] is not None
-                else None
-            )
             lines.append(
                 f"| mean | {_f(mean['tip_rmse_mm'])} | {_f(mean['tip_p95_mm'])} "
                 f"| {_f(mean['tip_max_mm'])} | | {mean['invisible_tracked']} (sum) "
-                f"| {_f(mean['median_ms'], '.2f')} | {_f(mean['peer_median_ms'], '.2f')} "
-                f"| {_f(m_ratio, '.1f')}{'x' if m_ratio is not None else ''} |"
+                + _time_cells(mean)
             )
             t = entry["targets"]
             lines.append(
