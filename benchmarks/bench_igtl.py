@@ -256,6 +256,17 @@ def idle_cpu_after_disconnect(kind: str, seconds: float) -> float:
     return load
 
 
+def crc_throughput(crc, body: bytes, repeats: int) -> dict:
+    """Median ms and MB/s of ``crc(body)`` over ``repeats`` calls (callers warm it up)."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        crc(body)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
+
+
 def crcmod_speed(repeats: int) -> dict | None:
     """The same CRC with crcmod's C extension (what pyigtl uses), for scale."""
     try:
@@ -265,13 +276,7 @@ def crcmod_speed(repeats: int) -> dict | None:
     fn = crcmod.mkCrcFun(0x142F0E1EBA9EA3693, rev=False, initCrc=0, xorOut=0)
     body = frame_pixels().tobytes()
     assert fn(body) == crc64(body)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(body)
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
-    return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
+    return crc_throughput(fn, body, repeats)
 
 
 def capacity(trial: dict) -> float:
@@ -290,13 +295,7 @@ def crc_speed(repeats: int) -> dict:
     """Speed of navapp's own numpy CRC (the fallback when crcmod's C extension is absent)."""
     body = frame_pixels().tobytes()
     crc64_numpy(body)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        crc64_numpy(body)
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
-    return {"bytes": len(body), "median_ms": med * 1e3, "mb_per_s": len(body) / med / 1e6}
+    return crc_throughput(crc64_numpy, body, repeats)
 
 
 # -------------------------------------------------------------------- main
