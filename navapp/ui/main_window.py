@@ -487,9 +487,6 @@ class MainWindow(QMainWindow):
         scroll.ensureWidgetVisible(panel, 0, 0)
         scroll.verticalScrollBar().setValue(scroll.verticalScrollBar().maximum())
 
-    def stop_tracking(self) -> None:
-        self.links.tracking.stop()
-
     def show_live_frame(self, frame) -> None:
         """A real-time frame (scanner), drawn at its pose in the 3D view."""
         self.scene.frame.update(frame)
@@ -638,15 +635,10 @@ class MainWindow(QMainWindow):
         return written
 
     def load_plan(self, path: str | os.PathLike | None = None) -> bool:
-        if path is None:
-            path = self.ask_open_path("Load plan", "Markups JSON (*.mrk.json *.json)")
-            if not path:
-                return False
-        try:
-            plan = load_plan(path)
-        except InputError as exc:
-            self.show_error("Load plan", str(exc))
+        read = self._read_file("Load plan", "Markups JSON (*.mrk.json *.json)", path, load_plan)
+        if read is None:
             return False
+        path, plan = read
         self.session.set_plan(plan)
         self.session.set_slice_point(plan.target_lps)
         self.statusBar().showMessage(f"Plan loaded from {path}", 5000)
@@ -956,16 +948,12 @@ class MainWindow(QMainWindow):
 
     def load_calibration(self, path: str | os.PathLike | None = None) -> bool:
         """Read a 4x4 (RAS) into the calibration table (see :func:`read_matrix_file`)."""
-        if path is None:
-            path = self.ask_open_path("Load calibration", "Matrix (*.txt *.csv);;All files (*)")
-            if not path:
-                return False
-        try:
-            matrix = read_matrix_file(path)
-        except InputError as exc:
-            self.show_error("Load calibration", str(exc))
+        read = self._read_file(
+            "Load calibration", "Matrix (*.txt *.csv);;All files (*)", path, read_matrix_file
+        )
+        if read is None:
             return False
-        self.robot_tab.calibration.set_matrix(matrix)
+        self.robot_tab.calibration.set_matrix(read[1])
         return True
 
     def toggle_virtual_robot(self) -> None:
@@ -977,6 +965,19 @@ class MainWindow(QMainWindow):
         self.links.toggle_simulated_scanner(
             self.simulated_tab.scanner_port.value(), self.simulated_tab.auto_connect.isChecked()
         )
+
+    def _read_file(self, title: str, filters: str, path, read) -> tuple | None:
+        """``(path, read(path))`` for ``path`` or, without one, the file the user picks;
+        None when the user cancels or ``read`` raises InputError (shown under ``title``)."""
+        if path is None:
+            path = self.ask_open_path(title, filters)
+            if not path:
+                return None
+        try:
+            return path, read(path)
+        except InputError as exc:
+            self.show_error(title, str(exc))
+            return None
 
     # ================================================================ dialogs (tests replace these)
     def ask_open_path(self, title: str, filters: str) -> str:
