@@ -58,7 +58,7 @@ from navapp.planning import load_plan, save_plan
 from navapp.scene import SLICE_VIEW_NAMES, NeedleActor, PointMarker, Scene
 from navapp.session import LinkState, Session
 from navapp.ui.links import LinkControllers
-from navapp.ui.panels import MainTab, NavigationTab, RobotTab, SimulatedTab
+from navapp.ui.panels import SLICE_RAS_INDEX, MainTab, NavigationTab, RobotTab, SimulatedTab
 from navapp.ui.views import ViewPane, offscreen_platform
 from navapp.ui.workers import TaskThread
 
@@ -537,7 +537,7 @@ class MainWindow(QMainWindow):
         if point is None or volume is None:
             return
         # Wheel up moves towards S (axial), A (coronal), R (sagittal), one voxel per notch.
-        axis = {"axial": 2, "coronal": 1, "sagittal": 0}[name]
+        axis = SLICE_RAS_INDEX[name]
         step_mm = float(np.min(volume.spacing))
         ras = lps_to_ras(point)
         ras[axis] += steps * step_mm

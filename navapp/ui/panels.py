@@ -68,6 +68,10 @@ SCENE_OBJECTS = (
 )
 
 
+#: The RAS coordinate each slice moves along: axial S, coronal A, sagittal R.
+SLICE_RAS_INDEX = {"axial": 2, "coronal": 1, "sagittal": 0}
+
+
 def _volume_ras_bounds(volume) -> tuple[np.ndarray, np.ndarray]:
     corners = lps_to_ras(volume.bounds_lps)
     return corners.min(axis=0), corners.max(axis=0)
@@ -167,7 +171,7 @@ class MainTab(QWidget):
         if point is None:
             return
         ras = lps_to_ras(point)
-        ras[{"axial": 2, "coronal": 1, "sagittal": 0}[name]] = value
+        ras[SLICE_RAS_INDEX[name]] = value
         self.window.set_slice_point_ras(ras)
 
     def _object_toggled(self, item: QListWidgetItem) -> None:
@@ -191,13 +195,13 @@ class MainTab(QWidget):
                     + (f", {meta.modality}" if meta.modality else "")
                 )
                 lo, hi = _volume_ras_bounds(value)
-                for name, index in (("axial", 2), ("coronal", 1), ("sagittal", 0)):
+                for name, index in SLICE_RAS_INDEX.items():
                     self.slice_axes[name].set_range(lo[index], hi[index])
             else:
                 self.volume_label.setText("no volume loaded")
         elif field == "slice_point_lps" and value is not None:
             ras = lps_to_ras(value)
-            for name, index in (("axial", 2), ("coronal", 1), ("sagittal", 0)):
+            for name, index in SLICE_RAS_INDEX.items():
                 self.slice_axes[name].set_value(ras[index])
         elif field == "robot_link":
             self.robot_link.show_status(value)
@@ -325,21 +329,8 @@ class NavigationTab(QWidget):
             mode.addWidget(b)
         layout.addWidget(mode_box)
 
-        target_box = QGroupBox("Target point")
-        tb = QVBoxLayout(target_box)
-        self.target_editor = PointEditor()
-        self.target_show = QPushButton("Show in slices")
-        tb.addWidget(self.target_editor)
-        tb.addWidget(self.target_show)
-        layout.addWidget(target_box)
-
-        entry_box = QGroupBox("Entry point")
-        eb = QVBoxLayout(entry_box)
-        self.entry_editor = PointEditor()
-        self.entry_show = QPushButton("Show in slices")
-        eb.addWidget(self.entry_editor)
-        eb.addWidget(self.entry_show)
-        layout.addWidget(entry_box)
+        self.target_editor, self.target_show = self._point_box(layout, "Target point")
+        self.entry_editor, self.entry_show = self._point_box(layout, "Entry point")
 
         path_box = QGroupBox("Planned path")
         pb = QVBoxLayout(path_box)
@@ -391,6 +382,18 @@ class NavigationTab(QWidget):
             ["volume", "target_lps", "entry_lps", "robot_verdict", "calibration_lps", "robot_link"],
         )
         self._refresh()
+
+    @staticmethod
+    def _point_box(layout: QVBoxLayout, title: str) -> tuple[PointEditor, QPushButton]:
+        """A group box with a point editor and its "Show in slices" button, added to ``layout``."""
+        box = QGroupBox(title)
+        inner = QVBoxLayout(box)
+        editor = PointEditor()
+        show = QPushButton("Show in slices")
+        inner.addWidget(editor)
+        inner.addWidget(show)
+        layout.addWidget(box)
+        return editor, show
 
     def placement_mode(self) -> str | None:
         if self.mode_target.isChecked():
@@ -645,26 +648,12 @@ class SimulatedTab(QWidget):
 
         sim_box = QGroupBox("Simulators (in-process, loopback)")
         sg = QGridLayout(sim_box)
-        self.robot_port = QSpinBox()
-        self.robot_port.setRange(0, 65535)
-        self.robot_port.setValue(0)
-        self.robot_port.setSpecialValueText("any free port")
-        self.robot_button = QPushButton("Start virtual robot")
-        self.robot_state = QLabel("stopped")
-        sg.addWidget(QLabel("Virtual robot port"), 0, 0)
-        sg.addWidget(self.robot_port, 0, 1)
-        sg.addWidget(self.robot_button, 1, 0)
-        sg.addWidget(self.robot_state, 1, 1)
-        self.scanner_port = QSpinBox()
-        self.scanner_port.setRange(0, 65535)
-        self.scanner_port.setValue(0)
-        self.scanner_port.setSpecialValueText("any free port")
-        self.scanner_button = QPushButton("Start simulated scanner")
-        self.scanner_state = QLabel("stopped")
-        sg.addWidget(QLabel("Simulated scanner port"), 2, 0)
-        sg.addWidget(self.scanner_port, 2, 1)
-        sg.addWidget(self.scanner_button, 3, 0)
-        sg.addWidget(self.scanner_state, 3, 1)
+        self.robot_port, self.robot_button, self.robot_state = self._simulator_rows(
+            sg, 0, "Virtual robot port", "Start virtual robot"
+        )
+        self.scanner_port, self.scanner_button, self.scanner_state = self._simulator_rows(
+            sg, 2, "Simulated scanner port", "Start simulated scanner"
+        )
         self.auto_connect = QCheckBox("Connect to them when started")
         self.auto_connect.setChecked(True)
         sg.addWidget(self.auto_connect, 4, 0, 1, 2)
@@ -712,6 +701,24 @@ class SimulatedTab(QWidget):
         self.mr_opacity.valueChanged.connect(self._opacity)
         self.show_robot.toggled.connect(lambda on: window.set_object_visible("robot", on))
         self.needle_curvature.valueChanged.connect(window.set_needle_curvature)
+
+    @staticmethod
+    def _simulator_rows(
+        grid: QGridLayout, row: int, port_label: str, start_text: str
+    ) -> tuple[QSpinBox, QPushButton, QLabel]:
+        """A simulator's port (0 = any free one), start button and state in rows ``row``
+        and ``row + 1`` of ``grid``."""
+        port = QSpinBox()
+        port.setRange(0, 65535)
+        port.setValue(0)
+        port.setSpecialValueText("any free port")
+        button = QPushButton(start_text)
+        state = QLabel("stopped")
+        grid.addWidget(QLabel(port_label), row, 0)
+        grid.addWidget(port, row, 1)
+        grid.addWidget(button, row + 1, 0)
+        grid.addWidget(state, row + 1, 1)
+        return port, button, state
 
     def _rotation(self, degrees: int) -> None:
         self.needle_rotation_label.setText(f"{degrees}°")
