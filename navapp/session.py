@@ -52,6 +52,7 @@ FIELDS = (
     "scanner_link",
     "robot_phase",
     "robot_position_lps",
+    "insertion_depth_mm",
     "robot_verdict",
     "calibration_lps",
     "log",
@@ -175,6 +176,7 @@ class Session:
             "scanner_link": LinkStatus(),
             "robot_phase": "UNDEFINED",
             "robot_position_lps": None,
+            "insertion_depth_mm": None,
             "robot_verdict": None,
             "calibration_lps": None,
             "log": (),
@@ -337,6 +339,14 @@ class Session:
     def set_robot_position(self, pose_lps) -> None:
         """Last ``CURRENT_POSITION`` (4x4 LPS) or None."""
         self._set("robot_position_lps", _matrix_or_none(pose_lps, "robot position"))
+
+    @property
+    def insertion_depth_mm(self) -> float | None:
+        return self._values["insertion_depth_mm"]
+
+    def set_insertion_depth(self, depth_mm: float | None) -> None:
+        """The robot's reported insertion depth (mm, needle length out of the guide) or None."""
+        self._set("insertion_depth_mm", None if depth_mm is None else float(depth_mm))
 
     def distance_to_target_mm(self) -> float | None:
         """Distance from the robot's current position to the target, mm, when both are known."""

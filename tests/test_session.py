@@ -172,3 +172,15 @@ def test_links_phase_position_and_log():
     assert len(s.tracking) == 2
     s.clear_tracking()
     assert s.tracking == ()
+
+
+def test_insertion_depth_is_observed_and_cleared():
+    s = Session()
+    seen = []
+    s.subscribe(lambda f, v: seen.append((f, v)), ["insertion_depth_mm"])
+    assert s.insertion_depth_mm is None
+    s.set_insertion_depth(12)
+    s.set_insertion_depth(12.0)  # same value: no notification
+    assert s.insertion_depth_mm == 12.0 and isinstance(s.insertion_depth_mm, float)
+    s.set_insertion_depth(None)
+    assert seen == [("insertion_depth_mm", 12.0), ("insertion_depth_mm", None)]

@@ -278,7 +278,7 @@ def test_send_plan_to_virtual_robot_move_and_emergency(loaded, qtbot, monkeypatc
 
     # Simulated insertion (Simulated tab): the needle advances and is drawn in the views.
     w.simulated_tab.insert_button.click()
-    spin_until(qtbot, lambda: (w._insertion_depth_mm or 0.0) > 2.0, timeout_ms=10000)
+    spin_until(qtbot, lambda: (w.session.insertion_depth_mm or 0.0) > 2.0, timeout_ms=10000)
     assert w.scene.needle.visible
     assert "mm" in w.robot_tab.depth_label.text()
 

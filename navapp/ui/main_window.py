@@ -127,7 +127,6 @@ class MainWindow(QMainWindow):
         self._object_wanted: dict[str, bool] = {}
         self._needle_rotation_deg = 0.0
         self._needle_curvature = 0.0
-        self._insertion_depth_mm: float | None = None
         self._closing = False
         self._message_boxes: list[QMessageBox] = []
 
@@ -366,6 +365,10 @@ class MainWindow(QMainWindow):
         elif field == "robot_position_lps":
             self._update_robot_actor()
             self.render_all()
+        elif field == "insertion_depth_mm":
+            self.robot_tab.set_depth(value)
+            self._update_robot_actor()
+            self.render_all()
         elif field == "tracking":
             self._update_tracking_actor(value)
 
@@ -399,7 +402,7 @@ class MainWindow(QMainWindow):
         if pose is None:
             return None
         guide = np.array(pose)
-        guide[:3, 3] -= (self._insertion_depth_mm or 0.0) * pose[:3, 2]
+        guide[:3, 3] -= (self.session.insertion_depth_mm or 0.0) * pose[:3, 2]
         return guide
 
     def _update_robot_actor(self) -> None:
@@ -407,7 +410,9 @@ class MainWindow(QMainWindow):
         if guide is None:
             self.scene.robot.set_visible(False)
         else:
-            self.scene.robot.update(matrix_lps_to_ras(guide), self._insertion_depth_mm or 0.0)
+            self.scene.robot.update(
+                matrix_lps_to_ras(guide), self.session.insertion_depth_mm or 0.0
+            )
             self.scene.robot.set_visible(self._object_wanted.get("robot", True))
         self._update_needle_actor()
 
@@ -415,7 +420,7 @@ class MainWindow(QMainWindow):
         """The simulated needle: from the robot's guide along its axis, as deep as the robot
         reports, bent by the Simulated tab's curvature, its bend turned by the rotation slider."""
         guide = self._guide_pose_lps()
-        depth = self._insertion_depth_mm or 0.0
+        depth = self.session.insertion_depth_mm or 0.0
         if guide is None or depth <= 0.0:
             self.scene.needle.set_visible(False)
             return
@@ -495,12 +500,7 @@ class MainWindow(QMainWindow):
 
     def set_insertion_depth(self, depth_mm: float | None) -> None:
         """The robot's reported insertion depth (mm), shown and drawn as the needle."""
-        if depth_mm == self._insertion_depth_mm:
-            return
-        self._insertion_depth_mm = depth_mm
-        self.robot_tab.set_depth(depth_mm)
-        self._update_robot_actor()
-        self.render_all()
+        self.session.set_insertion_depth(depth_mm)
 
     # ================================================================ views
     def _view_clicked(self, name: str, x: float, y: float) -> None:
