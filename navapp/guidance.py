@@ -63,6 +63,8 @@ __all__ = [
     "GuidePose",
     "LiveTracker",
     "ReportOutcome",
+    "guide_exit_pose",
+    "needle_bend_direction",
     "needle_pose_matrix",
     "scan_plane_along",
     "simulated_scanner_tracker_config",
@@ -261,6 +263,31 @@ def tracking_overlay(frame: Frame, update: GuidanceUpdate | None) -> np.ndarray:
 def needle_pose_matrix(tip_lps, direction_lps) -> np.ndarray:
     """4x4 LPS pose: translation = tip, z axis = needle direction (as NPOS and CURRENT_POSITION)."""
     return make_rigid(orthonormal_frame(direction_lps), np.asarray(tip_lps, dtype=np.float64))
+
+
+def guide_exit_pose(tip_pose_lps, insertion_depth_mm: float | None) -> np.ndarray:
+    """Needle-guide exit pose (4x4 LPS): the robot's reported tip pose moved back along its
+    z (insertion) axis by the insertion depth (mm; None counts as 0).
+
+    The rotation is kept as given; the z column is used as it is (a unit axis from a
+    rigid pose). Returns a new array.
+    """
+    pose = np.asarray(tip_pose_lps, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"robot pose must be a 4x4 matrix, got shape {pose.shape}")
+    guide = np.array(pose)
+    guide[:3, 3] -= (insertion_depth_mm or 0.0) * pose[:3, 2]
+    return guide
+
+
+def needle_bend_direction(guide_pose_lps, rotation_deg: float) -> np.ndarray:
+    """(3,) LPS direction a curved needle bends towards: the guide pose's x axis turned by
+    ``rotation_deg`` (degrees) about its z (insertion) axis, towards its y axis."""
+    pose = np.asarray(guide_pose_lps, dtype=np.float64)
+    if pose.shape not in ((3, 3), (4, 4)):
+        raise ValueError(f"guide pose must be a 3x3 or 4x4 matrix, got shape {pose.shape}")
+    angle = math.radians(float(rotation_deg))
+    return math.cos(angle) * pose[:3, 0] + math.sin(angle) * pose[:3, 1]
 
 
 def scan_plane_along(

@@ -21,6 +21,8 @@ from navapp.guidance import (
     GuidanceLoop,
     GuidePose,
     LiveTracker,
+    guide_exit_pose,
+    needle_bend_direction,
     needle_pose_matrix,
     scan_plane_along,
     simulated_scanner_tracker_config,
@@ -293,3 +295,30 @@ def test_loop_without_links_takes_offered_frames_newest_first(no_thread_leak):
     loop.detach()
     waiter.join(2.0)
     assert waiter_result == [None]
+
+
+def test_guide_exit_pose_moves_the_tip_back_along_an_oblique_axis():
+    axis = np.array([0.3, -0.4, 0.866])
+    axis /= np.linalg.norm(axis)
+    tip_pose = make_rigid(orthonormal_frame(axis), np.array([10.0, -5.0, 40.0]))
+    guide = guide_exit_pose(tip_pose, 25.0)
+    np.testing.assert_allclose(guide[:3, 3], [10.0, -5.0, 40.0] - 25.0 * axis, atol=1e-12)
+    np.testing.assert_array_equal(guide[:3, :3], tip_pose[:3, :3])
+    np.testing.assert_allclose(np.linalg.norm(tip_pose[:3, 3] - guide[:3, 3]), 25.0)
+    assert guide is not tip_pose and tip_pose[2, 3] == 40.0  # the input is not changed
+    np.testing.assert_array_equal(guide_exit_pose(tip_pose, None), tip_pose)
+    with pytest.raises(ValueError):
+        guide_exit_pose(np.eye(3), 1.0)
+
+
+def test_needle_bend_direction_turns_the_guide_x_axis_about_its_z_axis():
+    axis = np.array([0.2, 0.5, -0.84])
+    axis /= np.linalg.norm(axis)
+    guide = make_rigid(orthonormal_frame(axis), np.array([1.0, 2.0, 3.0]))
+    x, y = guide[:3, 0], guide[:3, 1]
+    np.testing.assert_allclose(needle_bend_direction(guide, 0.0), x, atol=1e-12)
+    np.testing.assert_allclose(needle_bend_direction(guide, 90.0), y, atol=1e-12)
+    np.testing.assert_allclose(needle_bend_direction(guide, 180.0), -x, atol=1e-12)
+    bend = needle_bend_direction(guide, 30.0)
+    np.testing.assert_allclose(bend, 0.5 * np.sqrt(3.0) * x + 0.5 * y, atol=1e-12)
+    assert abs(bend @ axis) < 1e-12 and np.linalg.norm(bend) == pytest.approx(1.0)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from pathlib import Path
 
@@ -401,9 +400,9 @@ class MainWindow(QMainWindow):
         pose = self.session.robot_position_lps
         if pose is None:
             return None
-        guide = np.array(pose)
-        guide[:3, 3] -= (self.session.insertion_depth_mm or 0.0) * pose[:3, 2]
-        return guide
+        from navapp.guidance import guide_exit_pose
+
+        return guide_exit_pose(pose, self.session.insertion_depth_mm)
 
     def _update_robot_actor(self) -> None:
         guide = self._guide_pose_lps()
@@ -424,8 +423,9 @@ class MainWindow(QMainWindow):
         if guide is None or depth <= 0.0:
             self.scene.needle.set_visible(False)
             return
-        angle = math.radians(self._needle_rotation_deg)
-        bend = math.cos(angle) * guide[:3, 0] + math.sin(angle) * guide[:3, 1]
+        from navapp.guidance import needle_bend_direction
+
+        bend = needle_bend_direction(guide, self._needle_rotation_deg)
         radius = 1.0 / self._needle_curvature if self._needle_curvature > 0 else None
         self.scene.needle.update(
             lps_to_ras(guide[:3, 3]),
