@@ -160,6 +160,7 @@ def sample_across(
     lateral: np.ndarray,
     step_mm: float,
     n_half: int,
+    curve_local: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """What a band along ``shape`` would give, read only where needed.
 
@@ -168,10 +169,19 @@ def sample_across(
     lateral positions ``lateral`` (R, K) mm, linearly interpolated across its columns
     (exactly as :meth:`StraightBand.sample` then interpolating the strip's columns),
     sampling only the two columns around each position. NaN outside the band's
-    columns or the frame. ``image`` (h, w) float32 contiguous.
+    columns or the frame. ``image`` (h, w) float32 contiguous. ``curve_local``: the
+    caller's ``shape.points_local(s)`` and ``shape.tangents_local(s)`` (each (R, 2)),
+    when it has them already.
     """
-    centre = shape.points_plane(reference, s)
-    tang = shape.tangents_plane(reference, s)
+    if curve_local is None:
+        centre = shape.points_plane(reference, s)
+        tang = shape.tangents_plane(reference, s)
+    else:
+        # reference coordinates to plane mm: one rotation (and the entry point)
+        tx, ty = float(reference.tangent[0]), float(reference.tangent[1])
+        rot_t = np.array([[tx, ty], [-ty, tx]])
+        centre = curve_local[0] @ rot_t + reference.point
+        tang = curve_local[1] @ rot_t
     pos = (lateral + n_half * step_mm) / step_mm
     c0f = np.floor(pos)
     ok = (c0f >= 0) & (c0f < 2 * n_half)

@@ -217,9 +217,11 @@ def find_void_end(
     idx = idx[(idx - b >= 0) & (idx + b < n)]
     if len(idx) < 3:
         return None
-    span = np.arange(width)
-    before = median_rows(v[(idx - b)[:, None] + span])  # v[j - b : j - a + 1]
-    beyond = median_rows(v[(idx + a)[:, None] + span])  # v[j + a : j + b + 1]
+    # both windows of every candidate in one gather and one partition: the rows
+    # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond)
+    starts = np.concatenate([idx - b, idx + a])
+    both = median_rows(v[starts[:, None] + np.arange(width)])
+    before, beyond = both[: len(idx)], both[len(idx) :]
     ok = np.isfinite(before) & np.isfinite(beyond)
     stepv = np.where(ok, beyond - before, -np.inf)
     noise = max(float(noise), 1e-12)

@@ -726,6 +726,7 @@ class NeedleTracker:
             y_det[:, None] + offsets[None, :],
             step,
             n_half,
+            (centre_l, tang_l),
         )
         centre = grid[:, 1:4].mean(axis=1)
         side = np.minimum(grid[:, 0], grid[:, 4])
