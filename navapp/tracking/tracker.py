@@ -314,12 +314,13 @@ class NeedleTracker:
             status = TrackStatus.PREDICTED
             pb = f.P[_B, _B]
             source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
+        geometry = prior.geometry
+        sr, sc = geometry.pixel_spacing
         if detection is not None:
-            det_uv = detection.shape.points_plane(prior.reference, [fused_arc])[0]
-            detection_tip_px = prior.geometry.plane_to_pixel(det_uv)[0]
-        tip_uv = shape.points_plane(prior.reference, [fused_arc])[0]
-        tan_uv = shape.tangents_plane(prior.reference, [fused_arc])[0]
-        tip_px = prior.geometry.plane_to_pixel(tip_uv)[0]
+            du, dv, _, _ = _plane_pose(detection.shape, prior.reference, fused_arc)
+            detection_tip_px = np.array([du / sc, dv / sr])
+        tip_u, tip_v, tan_u, tan_v = _plane_pose(shape, prior.reference, fused_arc)
+        tip_px = np.array([tip_u / sc, tip_v / sr])
         lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
             tip_px[0], tip_px[1], margin=-20.0
         )
@@ -340,8 +341,10 @@ class NeedleTracker:
                 depth,
                 (time.perf_counter() - t0) * 1000.0,
             )
-        tip_lps = prior.geometry.plane_to_patient(tip_uv)[0]
-        direction = normalize(prior.geometry.plane_direction_to_patient(tan_uv)[0])
+        tip_lps = (
+            geometry.origin + tip_u * geometry.row_direction + tip_v * geometry.column_direction
+        )
+        direction = normalize(tan_u * geometry.row_direction + tan_v * geometry.column_direction)
         model = shape.to_model(prior.reference, prior.geometry, kind)
         return TrackResult(
             frame.instance,
@@ -807,6 +810,28 @@ class NeedleTracker:
         self._end_rejected = []
         fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
         return fused.arc_mm, fused.source
+
+
+def _plane_pose(shape: ArcShape, ref, s: float) -> tuple[float, float, float, float]:
+    """Point (u, v) and unit tangent (du, dv) of ``shape`` at arc length ``s`` mm, plane mm.
+
+    Scalar arithmetic for the one tip per frame (same formulas as
+    :meth:`ArcShape.points_plane` and :meth:`ArcShape.tangents_plane`).
+    """
+    e, phi, k = shape.e, shape.phi, shape.kappa
+    c, sn = math.cos(phi), math.sin(phi)
+    if k == 0.0:
+        x, y = s * c, e + s * sn
+        lx, ly = c, sn
+    else:
+        a = math.sin(k * s) / k
+        h = math.sin(0.5 * k * s)
+        b = 2.0 * h * h / k
+        x, y = a * c - b * sn, e + a * sn + b * c
+        lx, ly = math.cos(phi + k * s), math.sin(phi + k * s)
+    tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+    px, py = float(ref.point[0]), float(ref.point[1])
+    return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
 
 
 def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
