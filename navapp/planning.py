@@ -47,6 +47,7 @@ __all__ = [
     "RobotVerdict",
     "check_plan",
     "load_plan",
+    "manual_target_pose",
     "plan_from_markups",
     "plan_to_markups",
     "point_inside_volume",
@@ -199,6 +200,29 @@ class Plan:
             horizontal_deg=math.degrees(math.atan2(x, z)),
             vertical_deg=math.degrees(math.atan2(y, z)),
         )
+
+
+def manual_target_pose(target_lps, plan: Plan | None = None, robot_axes_lps=None) -> np.ndarray:
+    """4x4 LPS pose for a manually typed target: translation = ``target_lps`` (3,) mm.
+
+    Oriented like the plan's target transform (:meth:`Plan.target_transform_lps`) when
+    ``plan`` has a direction; otherwise its z axis is the robot's insertion axis, the
+    third column of ``robot_axes_lps`` (3x3, or a 4x4 robot-to-patient calibration in
+    LPS; default :data:`DEFAULT_ROBOT_AXES_LPS`), with the deterministic x and y of
+    :func:`navapp.geometry.orthonormal_frame`.
+    """
+    target = _as_point(target_lps, "manual target")
+    if plan is not None and not plan.is_degenerate:
+        rotation = plan.target_transform_lps()[:3, :3]
+    else:
+        axes = DEFAULT_ROBOT_AXES_LPS if robot_axes_lps is None else np.asarray(robot_axes_lps)
+        if axes.shape not in ((3, 3), (4, 4)):
+            raise InputError(f"robot axes must be a 3x3 or 4x4 matrix, got shape {axes.shape}")
+        rotation = orthonormal_frame(axes[:3, 2])
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = target
+    return pose
 
 
 # ------------------------------------------------------------------ warnings

@@ -16,6 +16,7 @@ from navapp.planning import (
     RobotVerdict,
     check_plan,
     load_plan,
+    manual_target_pose,
     plan_from_markups,
     plan_to_markups,
     point_inside_volume,
@@ -206,3 +207,35 @@ def test_load_plan_bad_files(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00\x81")
     with pytest.raises(InputError):
         load_plan(binary)
+
+
+def test_manual_target_pose_follows_an_oblique_plan_or_the_insertion_axis():
+    plan = Plan(target_lps=[12.0, -8.0, 35.0], entry_lps=[30.0, 4.0, -10.0])
+    pose = manual_target_pose([1.0, 2.0, 3.0], plan)
+    assert is_rigid(pose)
+    np.testing.assert_array_equal(pose[:3, 3], [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(pose[:3, :3], plan.target_transform_lps()[:3, :3])
+    np.testing.assert_allclose(pose[:3, 2], plan.direction_lps, atol=1e-12)
+
+    # no plan: z along the default insertion axis (LPS +z = Superior)
+    pose = manual_target_pose([1.0, 2.0, 3.0])
+    assert is_rigid(pose)
+    np.testing.assert_allclose(pose[:3, 2], [0.0, 0.0, 1.0], atol=1e-12)
+    # a degenerate plan counts as none; a tilted calibration gives its z column
+    tilt = math.radians(20.0)
+    calibration = np.eye(4)
+    calibration[:3, :3] = [
+        [1.0, 0.0, 0.0],
+        [0.0, math.cos(tilt), -math.sin(tilt)],
+        [0.0, math.sin(tilt), math.cos(tilt)],
+    ]
+    calibration[:3, 3] = [5.0, 5.0, 5.0]
+    same = Plan(target_lps=[1.0, 1.0, 1.0], entry_lps=[1.0, 1.0, 1.0])
+    pose = manual_target_pose([-4.0, 0.5, 60.0], same, calibration)
+    assert is_rigid(pose)
+    np.testing.assert_allclose(pose[:3, 2], [0.0, -math.sin(tilt), math.cos(tilt)], atol=1e-12)
+    np.testing.assert_array_equal(pose[:3, 3], [-4.0, 0.5, 60.0])
+    with pytest.raises(InputError):
+        manual_target_pose([1.0, 2.0])
+    with pytest.raises(InputError):
+        manual_target_pose([1.0, 2.0, 3.0], None, np.eye(2))

@@ -50,10 +50,9 @@ from navapp.geometry import (
     lps_to_ras,
     matrix_lps_to_ras,
     matrix_ras_to_lps,
-    orthonormal_frame,
     ras_to_lps,
 )
-from navapp.planning import load_plan, save_plan
+from navapp.planning import load_plan, manual_target_pose, save_plan
 from navapp.scene import SLICE_VIEW_NAMES, NeedleActor, PointMarker, Scene
 from navapp.session import LinkState, Session
 from navapp.ui.links import LinkControllers
@@ -921,16 +920,8 @@ class MainWindow(QMainWindow):
 
     def send_manual_target(self, ras) -> None:
         """Robot tab: a manually typed target, oriented like the plan (or along the insertion axis)."""
-        plan = self.session.plan
-        if plan is not None and not plan.is_degenerate:
-            rotation = plan.target_transform_lps()[:3, :3]
-        else:
-            calib = self.session.calibration_lps
-            axes = calib[:3, :3] if calib is not None else np.diag([-1.0, -1.0, 1.0])
-            rotation = orthonormal_frame(axes[:, 2])
-        pose = np.eye(4)
-        pose[:3, :3] = rotation
-        pose[:3, 3] = ras_to_lps(np.asarray(ras, float))
+        target_lps = ras_to_lps(np.asarray(ras, float))
+        pose = manual_target_pose(target_lps, self.session.plan, self.session.calibration_lps)
         self.links.robot.send_target(
             pose, for_plan=False, on_verdict=self.robot_tab.show_manual_verdict
         )
