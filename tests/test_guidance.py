@@ -322,3 +322,18 @@ def test_needle_bend_direction_turns_the_guide_x_axis_about_its_z_axis():
     bend = needle_bend_direction(guide, 30.0)
     np.testing.assert_allclose(bend, 0.5 * np.sqrt(3.0) * x + 0.5 * y, atol=1e-12)
     assert abs(bend @ axis) < 1e-12 and np.linalg.norm(bend) == pytest.approx(1.0)
+
+
+def test_scan_plane_along_an_oblique_plan_is_centred_on_its_middle():
+    plan = Plan(target_lps=[12.0, -8.0, 35.0], entry_lps=[30.0, 4.0, -10.0])
+    plane = scan_plane_along(plan.entry_lps, plan.direction_lps, plan.length_mm)
+    np.testing.assert_allclose(plane.centre, (plan.target_lps + plan.entry_lps) / 2, atol=1e-9)
+    np.testing.assert_allclose(plane.row_direction, plan.direction_lps, atol=1e-12)
+    np.testing.assert_allclose(
+        plane.column_direction, orthonormal_frame(plan.direction_lps)[:, 0], atol=1e-12
+    )
+    assert (plane.rows, plane.columns) == (160, 160)
+    assert tuple(plane.pixel_spacing) == (1.0, 1.0)
+    # both path ends lie on the plane
+    for point in (plan.entry_lps, plan.target_lps):
+        assert abs((point - plane.centre) @ plane.normal) < 1e-9

@@ -471,12 +471,9 @@ class ScannerController(_LinkController):
         if plan is None or plan.is_degenerate:
             self.window.show_error("Scan plane", "Place a target and an entry point first.")
             return False
-        from navapp.geometry import PlaneGeometry, orthonormal_frame
+        from navapp.guidance import scan_plane_along
 
-        along = plan.direction_lps
-        across = orthonormal_frame(along)[:, 0]
-        centre = (plan.target_lps + plan.entry_lps) / 2.0
-        plane = PlaneGeometry.from_centre(centre, along, across, (1.0, 1.0), 160, 160)
+        plane = scan_plane_along(plan.entry_lps, plan.direction_lps, plan.length_mm)
         return self._send_plane(plane)
 
     def send_plane_along_needle(self, guide_pose_lps, length_mm: float) -> bool:
