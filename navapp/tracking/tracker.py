@@ -62,6 +62,8 @@ from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
 _E, _PHI, _KAPPA, _B = 0, 1, 2, 3
+# added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
+_DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
 
 
 @dataclass(frozen=True)
@@ -209,6 +211,9 @@ class NeedleTracker:
         self._end_rejected: list[tuple[int, float, float, float]] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
+        self._edge_columns_cache: dict[float, tuple] = {}
+        offsets = np.asarray(self.config.null_offsets_mm, dtype=np.float64)
+        self._quality_lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
 
     # ---------------------------------------------------------------- set-up
@@ -502,7 +507,7 @@ class NeedleTracker:
         """
         c = self.config
         step = band.step_y
-        rel = np.arange(-c.edge_search_mm, c.edge_search_mm + 0.5 * step, step)
+        rel, centre, left_cols, right_cols = self._edge_columns(step)
         rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
         # about one row per millimetre: neighbouring rows are not independent
         thin = np.zeros_like(rows)
@@ -518,10 +523,9 @@ class NeedleTracker:
             rows_idx = np.nonzero(rows)[0]
         if prof.shape[0] < 8:
             return None
-        centre = np.abs(rel) <= 0.6
         floor = prof[:, centre].min(axis=1)
-        left_lv = median_rows(prof[:, rel <= -c.edge_search_mm + 1.5])
-        right_lv = median_rows(prof[:, rel >= c.edge_search_mm - 1.5])
+        left_lv = median_rows(prof[:, left_cols])
+        right_lv = median_rows(prof[:, right_cols])
         contrast = np.minimum(left_lv, right_lv) - floor
         p1, p99 = percentiles(prof, (1.0, 99.0))
         span = float(p99 - p1)
@@ -568,6 +572,27 @@ class NeedleTracker:
             correlation_mm=c.correlation_mm,
             iterations=2,
         )
+
+    def _edge_columns(self, step: float) -> tuple[np.ndarray, slice, slice, slice]:
+        """The edge profile's offsets (K,) mm for a column ``step`` (mm) and its column
+        slices: the centre (``|rel| <= 0.6``), the left and the right tissue (the outer
+        1.5 mm each side). Computed once per step.
+        """
+        cached = self._edge_columns_cache.get(step)
+        if cached is None:
+            c = self.config
+            rel = np.arange(-c.edge_search_mm, c.edge_search_mm + 0.5 * step, step)
+            centre = np.nonzero(np.abs(rel) <= 0.6)[0]
+            n_left = int(np.count_nonzero(rel <= -c.edge_search_mm + 1.5))
+            n_right = int(np.count_nonzero(rel >= c.edge_search_mm - 1.5))
+            cached = (
+                rel,
+                slice(int(centre[0]), int(centre[-1]) + 1),
+                slice(0, n_left),
+                slice(len(rel) - n_right, len(rel)),
+            )
+            self._edge_columns_cache[step] = cached
+        return cached
 
     def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
         c = self.config
@@ -653,17 +678,15 @@ class NeedleTracker:
         rows[1::2] = False  # every other row is enough for the statistics
         if rows.sum() < 4:
             return None
-        offsets = np.asarray(c.null_offsets_mm, dtype=np.float64)
-        lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         y_fit = band.lateral_of(fit.shape)
-        grid = self._along(band, response, y_fit, lateral, rows)
+        grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         prof = grid[:, :3]
         valid = np.isfinite(prof).all(axis=1)
         if valid.sum() < 4:
             return None
         prof = prof[valid].max(axis=1)
         nulls = grid[:, 3:]
-        keep = np.isfinite(nulls).mean(axis=0) > 0.5
+        keep = np.count_nonzero(~np.isnan(nulls), axis=0) > 0.5 * nulls.shape[0]
         if keep.sum() < 4:
             return None
         nulls = nulls[:, keep]
@@ -676,16 +699,16 @@ class NeedleTracker:
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
-        coverage = float(np.sum(prof > centre + 2.0 * spread)) / max(int(rows.sum()), 1)
+        coverage = float(np.count_nonzero(prof > centre + 2.0 * spread)) / max(
+            int(np.count_nonzero(rows)), 1
+        )
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
         inl_s = fit.s[fit.inliers]
         if float(inl_s.max() - inl_s.min()) < c.min_length_mm:
             return None
-        cov = fit.covariance.copy()
-        floor = [0.05**2, math.radians(0.05) ** 2, 1e-6**2]
-        cov[np.diag_indices(3)] += floor
+        cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
         return Detection(
             fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit, pixels
         )
