@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from navapp.errors import InputError
+from navapp.geometry import lps_to_ras
 from navapp.planning import Plan, PlanWarning, RobotVerdict, check_plan
 
 __all__ = [
@@ -38,6 +39,8 @@ __all__ = [
     "LinkStatus",
     "LogEntry",
     "Session",
+    "volume_box_ras",
+    "volume_grid",
 ]
 
 log = logging.getLogger(__name__)
@@ -161,6 +164,17 @@ def volume_grid(volume) -> tuple[np.ndarray, tuple[int, int, int]] | None:
     if volume is None:
         return None
     return np.asarray(volume.ijk_to_lps, dtype=np.float64), tuple(int(s) for s in volume.size_ijk)
+
+
+def volume_box_ras(volume) -> tuple[np.ndarray, np.ndarray] | None:
+    """The (low, high) RAS mm corners, each (3,), of the axis-aligned box around the centres
+    of a :class:`navapp.imaging.Volume`'s corner voxels (its ``bounds_lps``), e.g. the range
+    of each slice slider. None when there is no volume.
+    """
+    if volume is None:
+        return None
+    corners = lps_to_ras(np.asarray(volume.bounds_lps, dtype=np.float64))
+    return corners.min(axis=0), corners.max(axis=0)
 
 
 class Session:

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from navapp.errors import InputError
 from navapp.imaging import Volume
 from navapp.planning import Plan, RobotVerdict
-from navapp.session import LinkState, LinkStatus, Session, volume_grid
+from navapp.session import LinkState, LinkStatus, Session, volume_box_ras, volume_grid
 
 
 def make_volume():
@@ -184,3 +186,22 @@ def test_insertion_depth_is_observed_and_cleared():
     assert s.insertion_depth_mm == 12.0 and isinstance(s.insertion_depth_mm, float)
     s.set_insertion_depth(None)
     assert seen == [("insertion_depth_mm", 12.0), ("insertion_depth_mm", None)]
+
+
+def test_volume_box_ras_of_an_oblique_volume():
+    assert volume_box_ras(None) is None
+    c, s = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    ijk_to_lps = np.array(
+        [
+            [c, -s, 0.0, 10.0],
+            [s, c, 0.0, -20.0],
+            [0.0, 0.0, 2.0, 5.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    vol = Volume(np.zeros((20, 40, 30), np.float32), ijk_to_lps)  # i: 0..29, j: 0..39, k: 0..19
+    low, high = volume_box_ras(vol)
+    # LPS x = 10 + c i - s j, y = -20 + s i + c j, z = 5 + 2 k; RAS = (-x, -y, z)
+    np.testing.assert_allclose(low, [-(10.0 + 29 * c), -(-20.0 + 29 * s + 39 * c), 5.0])
+    np.testing.assert_allclose(high, [-(10.0 - 39 * s), 20.0, 43.0])
+    np.testing.assert_allclose(high, [9.5, 20.0, 43.0])

@@ -36,7 +36,7 @@ from PySide6.QtWidgets import (
 )
 
 from navapp.geometry import lps_to_ras
-from navapp.session import LinkState
+from navapp.session import LinkState, volume_box_ras
 from navapp.ui.widgets import AxisControl, LinkBox, MatrixTable, PointEditor
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -70,11 +70,6 @@ SCENE_OBJECTS = (
 
 #: The RAS coordinate each slice moves along: axial S, coronal A, sagittal R.
 SLICE_RAS_INDEX = {"axial": 2, "coronal": 1, "sagittal": 0}
-
-
-def _volume_ras_bounds(volume) -> tuple[np.ndarray, np.ndarray]:
-    corners = lps_to_ras(volume.bounds_lps)
-    return corners.min(axis=0), corners.max(axis=0)
 
 
 class MainTab(QWidget):
@@ -194,7 +189,7 @@ class MainTab(QWidget):
                     f"{sp[0]:.2f} x {sp[1]:.2f} x {sp[2]:.2f} mm"
                     + (f", {meta.modality}" if meta.modality else "")
                 )
-                lo, hi = _volume_ras_bounds(value)
+                lo, hi = volume_box_ras(value)
                 for name, index in SLICE_RAS_INDEX.items():
                     self.slice_axes[name].set_range(lo[index], hi[index])
             else:
@@ -404,7 +399,7 @@ class NavigationTab(QWidget):
 
     def _on_change(self, field: str, value) -> None:
         if field == "volume" and value is not None:
-            lo, hi = _volume_ras_bounds(value)
+            lo, hi = volume_box_ras(value)
             margin = 50.0
             self.target_editor.set_ranges(lo - margin, hi + margin)
             self.entry_editor.set_ranges(lo - margin, hi + margin)
