@@ -138,9 +138,11 @@ def valley_darkness(
         return (zeros, zeros.copy(), img) if with_sides else zeros
     k = max(int(offset_px), 1)
     padded = cv2.copyMakeBorder(img, 0, 0, k, k, cv2.BORDER_REPLICATE)
-    side = np.minimum(padded[:, 2 * k :], padded[:, : -2 * k])
-    den = np.maximum(side - np.float32(lo), np.float32(min_contrast * span))
-    response = np.maximum(side - img, 0.0) / den
+    # cv2's element-wise float32 operations: the same IEEE results as numpy's, with
+    # less per-call overhead on these small arrays
+    side = cv2.min(padded[:, 2 * k :], padded[:, : -2 * k])
+    den = cv2.max(cv2.subtract(side, float(np.float32(lo))), float(np.float32(min_contrast * span)))
+    response = cv2.divide(cv2.max(cv2.subtract(side, img), 0.0), den)
     if with_sides:
         return response, (side - np.float32(lo)) / np.float32(span), img
     return response
