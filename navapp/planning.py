@@ -40,12 +40,15 @@ from navapp.geometry import (
 __all__ = [
     "DEFAULT_MIN_PATH_MM",
     "DEFAULT_ROBOT_AXES_LPS",
+    "DEMO_BASE_BELOW_ENTRY_MM",
     "MARKUPS_SCHEMA",
     "PathAngles",
     "Plan",
     "PlanWarning",
     "RobotVerdict",
     "check_plan",
+    "demo_calibration_ras",
+    "demo_plan",
     "load_plan",
     "manual_target_pose",
     "plan_from_markups",
@@ -223,6 +226,50 @@ def manual_target_pose(target_lps, plan: Plan | None = None, robot_axes_lps=None
     pose[:3, :3] = rotation
     pose[:3, 3] = target
     return pose
+
+
+# ------------------------------------------------------------------ demo
+#: Distance (mm) from the demo robot's base plane up to the entry point along S: the
+#: guide (20 mm long) then ends about 5 mm before the skin.
+DEMO_BASE_BELOW_ENTRY_MM = 25.0
+
+
+def demo_plan(inclusion_centre_lps, bounds_lps) -> Plan:
+    """The demo's sample plan (LPS mm) for the demo phantom.
+
+    The target lies in the peripheral zone of the phantom's prostate-like inclusion
+    centred at ``inclusion_centre_lps`` (3,): 10 mm to the patient's right, 6 mm
+    posterior, 4 mm superior of its centre; the entry 45 mm inferior and 6 mm further
+    right (a transperineal path, a few degrees off the robot's insertion axis). Both are
+    clipped into the axis-aligned box of ``bounds_lps`` (N, 3) LPS points, e.g. a
+    volume's ``bounds_lps`` corners.
+    """
+    centre = _as_point(inclusion_centre_lps, "inclusion centre")
+    bounds = np.asarray(bounds_lps, dtype=np.float64)
+    if bounds.ndim != 2 or bounds.shape[1] != 3 or len(bounds) == 0:
+        raise InputError(f"volume bounds must be (N, 3) LPS points, got shape {bounds.shape}")
+    target = centre + np.array([-10.0, 6.0, 4.0])  # LPS: -x = right, +y = posterior
+    entry = target + np.array([-6.0, 0.0, -45.0])  # -z = inferior
+    low, high = bounds.min(axis=0), bounds.max(axis=0)
+    return Plan(target_lps=np.clip(target, low, high), entry_lps=np.clip(entry, low, high))
+
+
+def demo_calibration_ras(
+    plan: Plan | None, base_below_entry_mm: float = DEMO_BASE_BELOW_ENTRY_MM
+) -> np.ndarray:
+    """The robot-to-scanner registration the demo sends (RAS 4x4).
+
+    What a Z-frame registration would report for a robot mounted at the perineum:
+    robot axes aligned with R, A, S (insertion along S), its origin below the target
+    with its base plane ``base_below_entry_mm`` inferior to the entry point, so the
+    sample target lies inside its workspace. The identity without a plan.
+    """
+    m = np.eye(4)
+    if plan is not None:
+        origin = plan.target_ras.copy()
+        origin[2] = plan.entry_ras[2] - float(base_below_entry_mm)
+        m[:3, 3] = origin
+    return m
 
 
 # ------------------------------------------------------------------ warnings

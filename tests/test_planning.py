@@ -15,6 +15,8 @@ from navapp.planning import (
     Plan,
     RobotVerdict,
     check_plan,
+    demo_calibration_ras,
+    demo_plan,
     load_plan,
     manual_target_pose,
     plan_from_markups,
@@ -239,3 +241,26 @@ def test_manual_target_pose_follows_an_oblique_plan_or_the_insertion_axis():
         manual_target_pose([1.0, 2.0])
     with pytest.raises(InputError):
         manual_target_pose([1.0, 2.0, 3.0], None, np.eye(2))
+
+
+def test_demo_plan_and_calibration_numbers():
+    box = np.array([[-100.0, -100.0, -100.0], [100.0, 100.0, 100.0]])
+    plan = demo_plan([1.0, 2.0, 3.0], box)
+    np.testing.assert_allclose(plan.target_lps, [-9.0, 8.0, 7.0])
+    np.testing.assert_allclose(plan.entry_lps, [-15.0, 8.0, -38.0])
+    assert plan.length_mm == pytest.approx(math.hypot(6.0, 45.0))
+    assert plan.angles().total_deg == pytest.approx(math.degrees(math.atan2(6.0, 45.0)))
+    # a small volume clips both points into its box
+    clipped = demo_plan([0.0, 0.0, 0.0], np.array([[-12.0, -5.0, -20.0], [12.0, 5.0, 20.0]]))
+    np.testing.assert_allclose(clipped.target_lps, [-10.0, 5.0, 4.0])
+    np.testing.assert_allclose(clipped.entry_lps, [-12.0, 5.0, -20.0])
+    with pytest.raises(InputError):
+        demo_plan([0.0, 0.0, 0.0], np.zeros((0, 3)))
+
+    calibration = demo_calibration_ras(plan)
+    assert is_rigid(calibration)
+    np.testing.assert_array_equal(calibration[:3, :3], np.eye(3))
+    # origin: the target in RAS, 25 mm below the entry along S
+    np.testing.assert_allclose(calibration[:3, 3], [9.0, -8.0, -38.0 - 25.0])
+    np.testing.assert_allclose(demo_calibration_ras(plan, 10.0)[:3, 3], [9.0, -8.0, -48.0])
+    np.testing.assert_array_equal(demo_calibration_ras(None), np.eye(4))

@@ -29,16 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
+from navapp.planning import demo_calibration_ras, demo_plan
+
 __all__ = ["HEADLESS_DEADLINE_S", "Demo", "display_available", "run_gui"]
 
 log = logging.getLogger(__name__)
 
 #: The headless demo gives up waiting for the robot after this long and writes what it has.
 HEADLESS_DEADLINE_S = 40.0
-
-#: Distance (mm) from the demo robot's base plane up to the entry point along S: the
-#: guide (20 mm long) then ends about 5 mm before the skin.
-DEMO_BASE_BELOW_ENTRY_MM = 25.0
 
 #: Qt warnings of the offscreen platform about window calls it ignores (noise for users).
 _IGNORED_QT_MESSAGES = ("This plugin does not support",)
@@ -99,38 +97,12 @@ def application():
 
 
 def demo_plan_lps(volume) -> tuple[np.ndarray, np.ndarray]:
-    """The demo's sample (target, entry) in LPS mm.
-
-    The target lies in the peripheral zone of the demo phantom's prostate-like
-    inclusion (10 mm to the patient's right, 6 mm posterior, 4 mm superior of its
-    centre); the entry 45 mm inferior and 6 mm further right (a transperineal
-    path, a few degrees off the robot's insertion axis). Both are kept inside the
-    volume.
-    """
+    """The demo's sample (target, entry) in LPS mm for ``volume`` (the demo phantom):
+    :func:`navapp.planning.demo_plan` at the phantom's inclusion, inside the volume."""
     from navapp.imaging import PhantomSpec
 
-    centre = np.asarray(PhantomSpec().inclusion_center, dtype=np.float64)
-    target = centre + np.array([-10.0, 6.0, 4.0])  # LPS: -x = right, +y = posterior
-    entry = target + np.array([-6.0, 0.0, -45.0])  # -z = inferior
-    bounds = np.asarray(volume.bounds_lps)
-    low, high = bounds.min(axis=0), bounds.max(axis=0)
-    return np.clip(target, low, high), np.clip(entry, low, high)
-
-
-def demo_calibration_ras(plan) -> np.ndarray:
-    """The robot-to-scanner registration the demo sends (RAS 4x4).
-
-    What a Z-frame registration would report for a robot mounted at the perineum:
-    robot axes aligned with R, A, S (insertion along S), its origin below the target
-    with its base plane :data:`DEMO_BASE_BELOW_ENTRY_MM` inferior to the entry point,
-    so the sample target lies inside its workspace.
-    """
-    m = np.eye(4)
-    if plan is not None:
-        origin = plan.target_ras.copy()
-        origin[2] = plan.entry_ras[2] - DEMO_BASE_BELOW_ENTRY_MM
-        m[:3, 3] = origin
-    return m
+    plan = demo_plan(PhantomSpec().inclusion_center, volume.bounds_lps)
+    return plan.target_lps.copy(), plan.entry_lps.copy()
 
 
 class Demo:
