@@ -323,9 +323,14 @@ def fit_arc(
         delta = _solve_small(jtj, rhs)
         if delta is None:
             return None
-        x = shape.vector
-        x[:n_par] += delta
-        shape = ArcShape.from_vector(x)
+        if n_par == 2:
+            shape = ArcShape(shape.e + delta[0], shape.phi + delta[1], shape.kappa)
+        else:
+            shape = ArcShape(
+                float(shape.e + delta[0]),
+                float(shape.phi + delta[1]),
+                float(shape.kappa + delta[2]),
+            )
         if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
             break
     s, lat, inl = inliers(shape, 0.5 * band_mm)
@@ -348,12 +353,15 @@ def fit_arc(
 
 
 def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
-    """``J^T W J`` (n, n) and ``J^T W y`` (n,) for ``J = (1, s, s^2 / 2)[:n_par]`` from moments."""
+    """``J^T W J`` (n, n) and ``J^T W y`` (n,) for ``J = (1, s, s^2 / 2)[:n_par]`` from moments.
+
+    For two parameters as tuples of floats (see :func:`_solve_small`).
+    """
     ws = w * s
     m0, m1, m2 = float(w.sum()), float(ws.sum()), float(np.dot(ws, s))
     r0, r1 = float(np.dot(w, y)), float(np.dot(ws, y))
     if n_par == 2:
-        return np.array([[m0, m1], [m1, m2]]), np.array([r0, r1])
+        return (m0, m1, m1, m2), (r0, r1)
     wss = ws * s
     m3, m4 = float(np.dot(wss, s)), float(np.dot(wss * s, s))
     r2 = 0.5 * float(np.dot(wss, y))
@@ -361,17 +369,27 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     return jtj, np.array([r0, r1, r2])
 
 
-def _solve_small(a: np.ndarray, b: np.ndarray | None) -> np.ndarray | None:
-    """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular."""
-    if a.shape == (2, 2):
+def _solve_small(a, b):
+    """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular.
+
+    ``a`` is an (n, n) array or, for 2x2, the tuple ``(a00, a01, a10, a11)``; a 2x2
+    solve returns a tuple of two floats, the others arrays.
+    """
+    if isinstance(a, tuple):
+        # 2x2 as Python floats (a00, a01, a10, a11): no array round trip
+        a00, a01, a10, a11 = a
+    elif a.shape == (2, 2):
         a00, a01, a10, a11 = (float(v) for v in a.ravel())
+    else:
+        a00 = None
+    if a00 is not None:
         det = a00 * a11 - a01 * a10
         if not math.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a00 * a11):
             return None
         if b is None:
             return np.array([[a11 / det, -a01 / det], [-a10 / det, a00 / det]])
         b0, b1 = float(b[0]), float(b[1])
-        return np.array([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det])
+        return ((a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det)
     try:
         return np.linalg.inv(a) if b is None else np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
