@@ -754,7 +754,7 @@ class NeedleTracker:
             n_half,
             (centre_l, tang_l),
         )
-        centre = grid[:, 1:4].mean(axis=1)
+        centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
@@ -766,10 +766,11 @@ class NeedleTracker:
         c = self.config
         s, prof = self._tip_profile(det, s_expected)
         finite = np.isfinite(prof)
-        if finite.sum() < 8:
+        if np.count_nonzero(finite) < 8:
             return None
         # intensity noise: spread of successive differences along the needle
-        d = np.diff(prof[finite])
+        seen = prof[finite]
+        d = np.diff(seen)
         noise = 1.4826 * float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
         noise /= math.sqrt(2.0)
         return find_void_end(
@@ -777,7 +778,7 @@ class NeedleTracker:
             prof,
             s_expected,
             c.end_search_mm,
-            max(noise, 1e-6 * float(np.nanmax(np.abs(prof)))),
+            max(noise, 1e-6 * float(np.abs(seen).max())),
             sigma_floor_mm=c.sigma_end_floor_mm,
         )
 
