@@ -231,14 +231,15 @@ def straighten_band(
     y = np.arange(-n_half, n_half + 1) * step_mm
     centre = shape.points_plane(reference, s)
     tang = shape.tangents_plane(reference, s)
-    normal = np.column_stack([-tang[:, 1], tang[:, 0]])
     sr, sc = geometry.pixel_spacing
-    # float32 from the start: the maps are float32 for cv2.remap anyway
+    # float32 from the start: the maps are float32 for cv2.remap anyway; the left
+    # normal is (-tangent_v, tangent_u)
     y32 = y.astype(np.float32)[None, :]
-    cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (normal[:, 0:1] / sc).astype(np.float32)
-    rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (normal[:, 1:2] / sr).astype(np.float32)
+    cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(np.float32)
+    rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(np.float32)
     # the samples of a row lie on a segment: its two ends bound them all
-    ends_c, ends_r = cols[:, [0, -1]], rows[:, [0, -1]]
+    last_col = max(len(y) - 1, 1)
+    ends_c, ends_r = cols[:, ::last_col], rows[:, ::last_col]
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
     all_inside = bool(
         ends_c.min() >= 0
