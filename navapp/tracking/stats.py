@@ -35,7 +35,11 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
         pos = float(q) * (n - 1) / 100.0
         lo = min(int(pos), n - 1)
         ranks.append((lo, min(lo + 1, n - 1), pos - lo))
-    part = np.partition(a, sorted({r for lo, hi, _ in ranks for r in (lo, hi)}))
+    if n <= 64:
+        # a Python sort beats np.partition's call overhead on a few dozen values
+        part = sorted(a.tolist())
+    else:
+        part = np.partition(a, sorted({r for lo, hi, _ in ranks for r in (lo, hi)}))
     out = []
     for lo, hi, t in ranks:
         x0, x1 = float(part[lo]), float(part[hi])
