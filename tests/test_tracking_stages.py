@@ -230,3 +230,24 @@ def test_filter_converges_and_the_gate_rejects_an_outlier():
     outcome = kf.gated_update(truth + np.array([3.0, 0.0]), R, np.eye(2))
     assert not outcome.accepted and outcome.distance2 > CHI2_999[2]
     assert np.allclose(kf.x, before)  # one wrong detection did not move the estimate
+
+
+def test_gated_update_component_matches_the_general_update():
+    """The one-component update (the tip's depth offset) is the general gated update
+    with ``H = e_index``: same gate distance, state and covariance; same rejection."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(4, 4))
+    P = a @ a.T + np.eye(4)
+    x = rng.normal(size=4)
+    general = KalmanFilter(x, P, np.zeros((4, 4)))
+    component = KalmanFilter(x, P, np.zeros((4, 4)))
+    H = np.array([[0.0, 0.0, 0.0, 1.0]])
+    g1 = general.gated_update([x[3] + 0.7], [[0.3]], H, CHI2_999[1])
+    g2 = component.gated_update_component(3, x[3] + 0.7, 0.3, CHI2_999[1])
+    assert g1.accepted and g2.accepted
+    assert g2.distance2 == pytest.approx(g1.distance2, rel=1e-12)
+    assert np.allclose(component.x, general.x, rtol=0, atol=1e-12)
+    assert np.allclose(component.P, general.P, rtol=0, atol=1e-12)
+    far = x[3] + 10.0 * math.sqrt(P[3, 3] + 0.3)
+    assert not component.gated_update_component(3, far, 0.3, CHI2_999[1]).accepted
+    assert np.array_equal(component.x, general.x)

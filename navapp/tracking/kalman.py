@@ -13,6 +13,7 @@ detection (a distractor, a gap) cannot drag the estimate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,6 +147,28 @@ class KalmanFilter:
         self._x = x + K @ y
         self._P = 0.5 * (P_new + P_new.T)
         return GatedUpdate(True, d2, g)
+
+    def gated_update_component(self, index: int, z: float, r: float, gate: float) -> GatedUpdate:
+        """:meth:`gated_update` of one state component ``index`` measured as ``z`` with
+        variance ``r`` (``H`` the unit row ``e_index``): the same Joseph-form algebra in
+        scalars and outer products (no matrix products with ``H``).
+        """
+        x, P = self._x, self._P
+        p_col = P[:, index]
+        s = float(p_col[index]) + float(r)
+        if not s > 0.0:
+            return GatedUpdate(False, float("inf"), gate)
+        y = float(z) - float(x[index])
+        d2 = y * y / s
+        if not math.isfinite(d2) or d2 > gate:
+            return GatedUpdate(False, d2, gate)
+        K = p_col / s
+        # (I - K e^T) P (I - K e^T)^T + r K K^T
+        A = P - np.outer(K, P[index, :])
+        P_new = A - np.outer(A[:, index], K) + float(r) * np.outer(K, K)
+        self._x = x + K * y
+        self._P = 0.5 * (P_new + P_new.T)
+        return GatedUpdate(True, d2, gate)
 
     def reset(self, x, P) -> None:
         """Replace state and covariance (re-initialisation, plane change)."""

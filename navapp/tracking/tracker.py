@@ -809,9 +809,8 @@ class NeedleTracker:
                 return kin_arc, TipSource.KINEMATICS
             z = float(np.median([e[1] for e in group]))
             self._end_confirmed = True
-        H = np.array([[0.0, 0.0, 0.0, 1.0]])
         r_b = img_var + c.depth_noise_mm**2
-        gate = f.gated_update([z], [[r_b]], H, CHI2_999[1])
+        gate = f.gated_update_component(_B, z, r_b, CHI2_999[1])
         if not gate.accepted:
             # consistent rejections: the filtered offset is what is wrong, restart it;
             # only with ends that advance with the robot's depth (a dark structure
