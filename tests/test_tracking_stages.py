@@ -251,3 +251,24 @@ def test_gated_update_component_matches_the_general_update():
     far = x[3] + 10.0 * math.sqrt(P[3, 3] + 0.3)
     assert not component.gated_update_component(3, far, 0.3, CHI2_999[1]).accepted
     assert np.array_equal(component.x, general.x)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_gated_update_leading_matches_the_general_update(m):
+    """The shape update (the leading e, phi[, kappa] components) is the general gated
+    update with ``H = [I 0]``."""
+    rng = np.random.default_rng(m)
+    a = rng.normal(size=(4, 4))
+    P = a @ a.T + np.eye(4)
+    x = rng.normal(size=4)
+    general = KalmanFilter(x, P, np.zeros((4, 4)))
+    leading = KalmanFilter(x, P, np.zeros((4, 4)))
+    z = x[:m] + 0.5
+    R = np.diag(np.linspace(0.2, 0.4, m))
+    g1 = general.gated_update(z, R, np.eye(4)[:m], CHI2_999[m])
+    g2 = leading.gated_update_leading(z, R, CHI2_999[m])
+    assert g1.accepted and g2.accepted
+    assert g2.distance2 == pytest.approx(g1.distance2, rel=1e-12)
+    assert np.allclose(leading.x, general.x, rtol=0, atol=1e-12)
+    assert np.allclose(leading.P, general.P, rtol=0, atol=1e-12)
+    assert not leading.gated_update_leading(x[:m] + 100.0, R, CHI2_999[m]).accepted

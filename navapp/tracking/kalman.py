@@ -148,6 +148,39 @@ class KalmanFilter:
         self._P = 0.5 * (P_new + P_new.T)
         return GatedUpdate(True, d2, g)
 
+    def gated_update_leading(self, z, R, gate: float) -> GatedUpdate:
+        """:meth:`gated_update` of the leading ``m = len(z)`` state components (``H =
+        [I_m 0]``): the same algebra with slices instead of products with ``H``.
+        """
+        z = np.asarray(z, dtype=np.float64)
+        R = np.asarray(R, dtype=np.float64)
+        m = len(z)
+        x, P = self._x, self._P
+        pht = P[:, :m]
+        S = P[:m, :m] + R
+        y = z - x[:m]
+        if m == 2:
+            a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+            det = a * d - b * c
+            if not (math.isfinite(det) and det > 0.0):
+                return GatedUpdate(False, float("inf"), gate)
+            s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
+        else:
+            try:
+                s_inv = np.linalg.inv(S)
+            except np.linalg.LinAlgError:
+                return GatedUpdate(False, float("inf"), gate)
+        d2 = float(y @ s_inv @ y)
+        if not math.isfinite(d2) or d2 > gate:
+            return GatedUpdate(False, d2, gate)
+        K = pht @ s_inv
+        ikh = np.eye(len(x))
+        ikh[:, :m] -= K
+        P_new = ikh @ P @ ikh.T + K @ R @ K.T
+        self._x = x + K @ y
+        self._P = 0.5 * (P_new + P_new.T)
+        return GatedUpdate(True, d2, gate)
+
     def gated_update_component(self, index: int, z: float, r: float, gate: float) -> GatedUpdate:
         """:meth:`gated_update` of one state component ``index`` measured as ``z`` with
         variance ``r`` (``H`` the unit row ``e_index``): the same Joseph-form algebra in

@@ -294,10 +294,9 @@ class NeedleTracker:
         accepted = False
         if detection is not None:
             n = 3 if self.curved else 2
-            H = np.eye(4)[:n]
             z = detection.shape.vector[:n]
             R = detection.covariance[:n, :n]
-            gate = f.gated_update(z, R, H, CHI2_999[n])
+            gate = f.gated_update_leading(z, R, CHI2_999[n])
             accepted = gate.accepted
             if not accepted:
                 accepted = self._maybe_reinitialise(z, R, n)
