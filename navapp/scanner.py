@@ -41,8 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from navapp.geometry import LPS_RAS_FLIP, PlaneGeometry, make_rigid, normalize
-from navapp.igtl.connection import IgtlClient, IgtlServer, NotConnectedError
-from navapp.igtl.link import ClientLink, add_listener
+from navapp.igtl.connection import IgtlClient, IgtlServer, ListenerList, NotConnectedError
+from navapp.igtl.link import ClientLink
 from navapp.igtl.messages import ImageMessage, StringMessage, TransformMessage
 from navapp.imaging.volume import Volume
 from navapp.sequence import Frame
@@ -614,9 +614,9 @@ class ScannerLink(ClientLink):
         self._cond = threading.Condition()
         self._count = 0
         self._timestamps: collections.deque[float] = collections.deque(maxlen=256)
-        self._frame_listeners: list[Callable[[Frame], None]] = []
-        self._timestamp_listeners: list[Callable[[float], None]] = []
-        self._log_listeners: list[Callable[[str, str], None]] = []
+        self._frame_listeners = ListenerList()
+        self._timestamp_listeners = ListenerList()
+        self._log_listeners = ListenerList()
         self._client.add_listener(self._on_message)
         self.last_frame: Frame | None = None
 
@@ -633,14 +633,14 @@ class ScannerLink(ClientLink):
 
     # ------------------------------------------------------------ listeners
     def add_frame_listener(self, callback: Callable[[Frame], None]) -> Callable[[], None]:
-        return add_listener(self._cond, self._frame_listeners, callback)
+        return self._frame_listeners.add(callback)
 
     def add_timestamp_listener(self, callback: Callable[[float], None]) -> Callable[[], None]:
-        return add_listener(self._cond, self._timestamp_listeners, callback)
+        return self._timestamp_listeners.add(callback)
 
     def add_log_listener(self, callback: Callable[[str, str], None]) -> Callable[[], None]:
         """``callback(kind, text)`` with kind ``sent``/``ack``/``timeout``/``info``."""
-        return add_listener(self._cond, self._log_listeners, callback)
+        return self._log_listeners.add(callback)
 
     # ------------------------------------------------------------- commands
     def start_up(self, timeout: float | None = None) -> ScannerCommandOutcome:

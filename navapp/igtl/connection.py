@@ -94,6 +94,34 @@ class LinkStats:
     connections: int = 0
 
 
+class ListenerList:
+    """Callbacks that readers iterate without a lock: adding or removing swaps in a new tuple.
+
+    ``add`` returns a function that removes the callback again. Iterating sees the
+    tuple current when iteration began, so a callback may add or remove listeners.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._callbacks: tuple[Callable, ...] = ()
+
+    def add(self, callback: Callable) -> Callable[[], None]:
+        with self._lock:
+            self._callbacks = (*self._callbacks, callback)
+
+        def remove() -> None:
+            with self._lock:
+                self._callbacks = tuple(cb for cb in self._callbacks if cb is not callback)
+
+        return remove
+
+    def __iter__(self):
+        return iter(self._callbacks)
+
+    def __len__(self) -> int:
+        return len(self._callbacks)
+
+
 class _Stats:
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -218,9 +246,8 @@ class _Endpoint:
         self.stale_after_s = None if stale_after_s is None else float(stale_after_s)
         self._stats = _Stats()
         self._inbox = _Inbox(max_queued, self._stats, name)
-        self._listeners: list[Callable[[Message, str], None]] = []
-        self._state_listeners: list[Callable[[LinkState], None]] = []
-        self._listener_lock = threading.Lock()
+        self._listeners = ListenerList()  # callback(message, peer)
+        self._state_listeners = ListenerList()  # callback(state)
         self._state_lock = threading.Lock()
         self._state = LinkState.DISCONNECTED
         self._last_received: float | None = None
@@ -271,25 +298,11 @@ class _Endpoint:
         reader thread: keep them short; replying with ``send`` from one is fine.
         Exceptions in a callback are logged. Returns a function that removes the listener.
         """
-        with self._listener_lock:
-            self._listeners = [*self._listeners, callback]
-
-        def remove() -> None:
-            with self._listener_lock:
-                self._listeners = [cb for cb in self._listeners if cb is not callback]
-
-        return remove
+        return self._listeners.add(callback)
 
     def add_state_listener(self, callback: Callable[[LinkState], None]) -> Callable[[], None]:
         """Call ``callback(state)`` on every :class:`LinkState` change; returns a remover."""
-        with self._listener_lock:
-            self._state_listeners = [*self._state_listeners, callback]
-
-        def remove() -> None:
-            with self._listener_lock:
-                self._state_listeners = [cb for cb in self._state_listeners if cb is not callback]
-
-        return remove
+        return self._state_listeners.add(callback)
 
     @property
     def stats(self) -> LinkStats:
@@ -317,7 +330,7 @@ class _Endpoint:
             if state is self._state:
                 return
             previous, self._state = self._state, state
-            listeners = self._state_listeners
+            listeners = tuple(self._state_listeners)
         quiet = {LinkState.DISCONNECTED, LinkState.CONNECTING}
         level = logging.DEBUG if {previous, state} <= quiet else logging.INFO
         log.log(level, "%s: link %s", self.name, state.value)
@@ -622,7 +635,7 @@ class IgtlServer(_Endpoint):
         self._threads: dict[str, threading.Thread] = {}
         self._conns_lock = threading.Lock()
         self._stopping = threading.Event()
-        self._peer_listeners: list[Callable[[str, bool], None]] = []
+        self._peer_listeners = ListenerList()  # callback(peer_id, connected)
 
     # -- lifecycle
     def start(self) -> IgtlServer:
@@ -694,14 +707,7 @@ class IgtlServer(_Endpoint):
 
     def add_peer_listener(self, callback: Callable[[str, bool], None]) -> Callable[[], None]:
         """Call ``callback(peer_id, connected)`` when a client connects or goes; returns a remover."""
-        with self._listener_lock:
-            self._peer_listeners = [*self._peer_listeners, callback]
-
-        def remove() -> None:
-            with self._listener_lock:
-                self._peer_listeners = [cb for cb in self._peer_listeners if cb is not callback]
-
-        return remove
+        return self._peer_listeners.add(callback)
 
     def disconnect(self, peer: str) -> None:
         """Close the connection to one client."""

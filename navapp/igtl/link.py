@@ -1,6 +1,7 @@
 """What the navigation-side links (``navapp.robot.link.RobotLink``,
 ``navapp.scanner.ScannerLink``) share: the life cycle of their :class:`IgtlClient`,
-waiting for a named answer, and listener lists.
+and waiting for a named answer. Listener lists are
+:class:`navapp.igtl.connection.ListenerList`.
 
 A subclass sets ``self._client`` (an :class:`IgtlClient`) and defines
 ``_log(kind, text)`` (its own log entries, e.g. ``"info"``).
@@ -8,7 +9,6 @@ A subclass sets ``self._client`` (an :class:`IgtlClient`) and defines
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from typing import Self
@@ -16,25 +16,12 @@ from typing import Self
 from navapp.igtl.connection import IgtlClient, LinkState
 from navapp.igtl.messages import Message
 
-__all__ = ["ClientLink", "add_listener", "seconds_left"]
+__all__ = ["ClientLink", "seconds_left"]
 
 
 def seconds_left(deadline: float) -> float:
     """Seconds left before a ``time.monotonic()`` deadline (never negative)."""
     return max(0.0, deadline - time.monotonic())
-
-
-def add_listener(lock: threading.Lock | threading.Condition, listeners: list, callback):
-    """Append ``callback`` to ``listeners`` under ``lock``; returns a remover."""
-    with lock:
-        listeners.append(callback)
-
-    def remove() -> None:
-        with lock:
-            if callback in listeners:
-                listeners.remove(callback)
-
-    return remove
 
 
 class ClientLink:

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navapp.igtl.connection import IgtlClient, LinkState, NotConnectedError
-from navapp.igtl.link import ClientLink, add_listener, seconds_left
+from navapp.igtl.connection import IgtlClient, LinkState, ListenerList, NotConnectedError
+from navapp.igtl.link import ClientLink, seconds_left
 from navapp.igtl.messages import StatusMessage, StringMessage, TransformMessage
 from navapp.robot.protocol import (
     ACK_PREFIX,
@@ -223,9 +223,9 @@ class RobotLink(ClientLink):
         }
         self._position_event = threading.Condition()
         self._position_seq = 0
-        self._phase_listeners: list[Callable[[Workphase], None]] = []
-        self._position_listeners: list[Callable[[RobotPosition], None]] = []
-        self._log_listeners: list[Callable[[LinkLogEntry], None]] = []
+        self._phase_listeners = ListenerList()
+        self._position_listeners = ListenerList()
+        self._log_listeners = ListenerList()
         self._poll_thread: threading.Thread | None = None
         self._poll_stop = threading.Event()
         self._emergencies_in_flight = 0
@@ -253,17 +253,17 @@ class RobotLink(ClientLink):
     # ------------------------------------------------------------ listeners
     def add_phase_listener(self, callback: Callable[[Workphase], None]) -> Callable[[], None]:
         """``callback(phase)`` when the robot reports a new phase; returns a remover."""
-        return add_listener(self._state_lock, self._phase_listeners, callback)
+        return self._phase_listeners.add(callback)
 
     def add_position_listener(
         self, callback: Callable[[RobotPosition], None]
     ) -> Callable[[], None]:
         """``callback(position)`` on every CURRENT_POSITION; returns a remover."""
-        return add_listener(self._state_lock, self._position_listeners, callback)
+        return self._position_listeners.add(callback)
 
     def add_log_listener(self, callback: Callable[[LinkLogEntry], None]) -> Callable[[], None]:
         """``callback(entry)`` for every log line; returns a remover."""
-        return add_listener(self._state_lock, self._log_listeners, callback)
+        return self._log_listeners.add(callback)
 
     # ------------------------------------------------------------- requests
     def request_phase(self, phase: Workphase | str, timeout: float | None = None) -> CommandOutcome:
