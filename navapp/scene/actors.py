@@ -120,25 +120,26 @@ class SceneActor:
         raise NotImplementedError
 
     @staticmethod
-    def _surface_actor(port, color: Color, slice_view: bool) -> vtkActor:
+    def _colored_actor(port, color: Color) -> vtkActor:
+        """An actor drawing the output of ``port`` in one colour."""
         mapper = vtkPolyDataMapper()
         mapper.SetInputConnection(port)
         actor = vtkActor()
         actor.SetMapper(mapper)
-        prop = actor.GetProperty()
-        prop.SetColor(*color)
+        actor.GetProperty().SetColor(*color)
+        return actor
+
+    @staticmethod
+    def _surface_actor(port, color: Color, slice_view: bool) -> vtkActor:
+        actor = SceneActor._colored_actor(port, color)
         if slice_view:
-            prop.LightingOff()
+            actor.GetProperty().LightingOff()
         return actor
 
     @staticmethod
     def _line_actor(port, color: Color, width: float) -> vtkActor:
-        mapper = vtkPolyDataMapper()
-        mapper.SetInputConnection(port)
-        actor = vtkActor()
-        actor.SetMapper(mapper)
+        actor = SceneActor._colored_actor(port, color)
         prop = actor.GetProperty()
-        prop.SetColor(*color)
         prop.SetLineWidth(width)
         prop.LightingOff()
         return actor
