@@ -157,3 +157,34 @@ def test_sample_across_equals_sampling_the_whole_band(entry):
     assert np.array_equal(np.isnan(got), np.isnan(expected))
     assert np.allclose(got, expected, equal_nan=True, rtol=0, atol=1e-9)
     assert np.isfinite(got).sum() > got.size // 2
+
+
+def test_straight_band_affine_warp_matches_the_sampling_maps():
+    """A straight band samples through one warpAffine; same values as remap on its maps."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.4, 0.5), 160, 200)
+    image = cv2.GaussianBlur(rng.normal(100.0, 20.0, (160, 200)).astype(np.float32), (0, 0), 2.0)
+    ref = Reference(np.array([12.0, 15.0]), normalize([0.8, 0.6])[:2])
+    shape = ArcShape(0.7, math.radians(4.0), 0.0)
+    band = straighten_band(
+        g, ref, shape, -2.0, 40.0, lambda s: np.full(np.shape(s), 3.0), 2.0, 0.4, 0.7
+    )
+    assert band.is_straight and band.all_inside
+    warped = band.sample(image)
+    remapped = cv2.remap(image, band.map_cols, band.map_rows, cv2.INTER_LINEAR)
+    # both quantise the sub-pixel position to 1/32 pixel
+    assert np.max(np.abs(warped - remapped)) < 0.02 * float(np.ptp(image))
+    assert np.allclose(band.centre_plane, shape.points_plane(ref, band.s), atol=1e-12)
+
+
+def test_line_lateral_offset_is_the_general_formula_in_closed_form():
+    from navapp.tracking.roi import lateral_offset, line_lateral_offset
+
+    base = ArcShape(0.3, math.radians(-3.0), 0.0)
+    s = np.linspace(-2.0, 80.0, 57)
+    centre, tang = base.points_local(s), base.tangents_local(s)
+    for other in (ArcShape(1.2, math.radians(2.5)), ArcShape(-0.8, math.radians(-9.0))):
+        general = lateral_offset(centre, tang, other, s)
+        assert np.allclose(line_lateral_offset(base, other, s), general, rtol=0, atol=1e-12)

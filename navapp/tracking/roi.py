@@ -16,6 +16,7 @@ comparison), and a curved band costs the same as a straight one.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -25,7 +26,14 @@ import numpy as np
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 
-__all__ = ["StraightBand", "band_half_width", "lateral_offset", "sample_across", "straighten_band"]
+__all__ = [
+    "StraightBand",
+    "band_half_width",
+    "lateral_offset",
+    "line_lateral_offset",
+    "sample_across",
+    "straighten_band",
+]
 
 
 def band_half_width(
@@ -54,13 +62,18 @@ class StraightBand:
     Attributes:
         geometry: the frame's plane.
         reference, shape: the expected curve (see :mod:`navapp.tracking.curve`).
-        s: (R,) arc lengths (mm) of the rows.
-        y: (C,) lateral offsets (mm) of the columns, toward the curve's left normal.
+        s: (R,) arc lengths (mm) of the rows, equally spaced.
+        y: (C,) lateral offsets (mm) of the columns, toward the curve's left normal,
+            equally spaced.
         half_width: (R,) band half width (mm) per row; columns beyond it are context.
-        map_cols, map_rows: (R, C) float32 frame pixel coordinates of every sample.
-        inside_frame: (R, C) bool, the sample lies inside the frame.
         all_inside: every sample lies inside the frame (the usual case: later stages
             then skip their per-sample frame checks).
+
+    ``centre_plane``, ``tangent_plane`` ((R, 2) the curve's points, plane mm, and
+    unit tangents at the rows), ``map_cols``, ``map_rows`` ((R, C) float32 frame
+    pixel coordinates of every sample) and ``inside_frame`` ((R, C) bool) are
+    computed on first use: a straight band samples the frame with one affine warp
+    and never needs them when it lies inside the frame.
     """
 
     geometry: PlaneGeometry
@@ -69,9 +82,6 @@ class StraightBand:
     s: np.ndarray
     y: np.ndarray
     half_width: np.ndarray
-    map_cols: np.ndarray
-    map_rows: np.ndarray
-    inside_frame: np.ndarray
     all_inside: bool = False
 
     @property
@@ -82,15 +92,89 @@ class StraightBand:
     def step_y(self) -> float:
         return float(self.y[1] - self.y[0])
 
+    @property
+    def is_straight(self) -> bool:
+        return self.shape.kappa == 0.0
+
     def sample(self, image: np.ndarray) -> np.ndarray:
-        """(R, C) float32 bilinear samples of ``image`` (the frame's pixels); edge-replicated."""
+        """(R, C) float32 bilinear samples of ``image`` (the frame's pixels); edge-replicated.
+
+        A straight band is an affine image of the frame's grid: one ``cv2.warpAffine``
+        (same bilinear weights as ``cv2.remap``), no per-sample maps.
+        """
+        image = np.ascontiguousarray(image, dtype=np.float32)
+        if self.is_straight:
+            return cv2.warpAffine(
+                image,
+                self._pixel_affine,
+                (len(self.y), len(self.s)),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
         return cv2.remap(
-            np.ascontiguousarray(image, dtype=np.float32),
-            self.map_cols,
-            self.map_rows,
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
+            image, self.map_cols, self.map_rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
+
+    @cached_property
+    def centre_plane(self) -> np.ndarray:
+        return self.shape.points_plane(self.reference, self.s)
+
+    @cached_property
+    def tangent_plane(self) -> np.ndarray:
+        return self.shape.tangents_plane(self.reference, self.s)
+
+    @property
+    def _pixel_affine(self) -> np.ndarray:
+        """(2, 3) frame pixel (column, row) of strip (column, row) indices, straight bands."""
+        sr, sc = self.geometry.pixel_spacing
+        # the first row's point and the tangent, in scalars (see ArcShape.points_plane)
+        shape, ref = self.shape, self.reference
+        cp, sp = math.cos(shape.phi), math.sin(shape.phi)
+        rx, ry = float(ref.tangent[0]), float(ref.tangent[1])
+        s0 = float(self.s[0])
+        x, lat = s0 * cp, shape.e + s0 * sp
+        u0 = float(ref.point[0]) + x * rx - lat * ry
+        v0 = float(ref.point[1]) + x * ry + lat * rx
+        tu, tv = cp * rx - sp * ry, cp * ry + sp * rx
+        dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
+        return np.array(
+            [
+                [-tv * dy / sc, tu * ds / sc, (u0 - y0 * tv) / sc],
+                [tu * dy / sr, tv * ds / sr, (v0 + y0 * tu) / sr],
+            ]
+        )
+
+    @cached_property
+    def map_cols(self) -> np.ndarray:
+        return self._maps[0]
+
+    @cached_property
+    def map_rows(self) -> np.ndarray:
+        return self._maps[1]
+
+    @cached_property
+    def _maps(self) -> tuple[np.ndarray, np.ndarray]:
+        sr, sc = self.geometry.pixel_spacing
+        centre, tang = self.centre_plane, self.tangent_plane
+        # float32 from the start (the maps are float32 for cv2.remap anyway); the left
+        # normal is (-tangent_v, tangent_u)
+        y32 = self.y.astype(np.float32)[None, :]
+        cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(
+            np.float32
+        )
+        rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(
+            np.float32
+        )
+        return cols, rows
+
+    @cached_property
+    def inside_frame(self) -> np.ndarray:
+        """(R, C) bool: the sample lies inside the frame."""
+        if self.all_inside:
+            return np.ones((len(self.s), len(self.y)), dtype=bool)
+        g = self.geometry
+        cols, rows = self.map_cols, self.map_rows
+        return (cols >= 0) & (cols <= g.columns - 1) & (rows >= 0) & (rows <= g.rows - 1)
 
     def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
         """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
@@ -129,8 +213,27 @@ class StraightBand:
         to the row's normal line, which is exact for equal shapes and good to second
         order in the difference of direction.
         """
+        if self.is_straight and other.kappa == 0.0:
+            return line_lateral_offset(self.shape, other, self.s)
         centre, tang = self.centre_local
         return lateral_offset(centre, tang, other, self.s)
+
+
+def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.ndarray:
+    """:func:`lateral_offset` of the line ``other`` from the line ``base`` at arc lengths
+    ``s`` (R,) mm, in closed form: for two lines it is affine in ``s``.
+
+    With ``d = phi_other - phi_base`` and ``de = e_other - e_base``: across the base's
+    normal the offset is ``de cos(phi_base) + s sin d``, along its tangent
+    ``de sin(phi_base) + s (cos d - 1)``, and the slide back onto the normal line
+    multiplies the latter by ``sin d``.
+    """
+    d = other.phi - base.phi
+    de = other.e - base.e
+    sd, cd = math.sin(d), math.cos(d)
+    intercept = de * (math.cos(base.phi) - math.sin(base.phi) * sd)
+    slope = sd * (2.0 - cd)
+    return intercept + slope * np.asarray(s, dtype=np.float64)
 
 
 def lateral_offset(
@@ -229,17 +332,15 @@ def straighten_band(
     y_max = float(np.max(widths)) + context_mm
     n_half = int(np.ceil(y_max / step_mm))
     y = np.arange(-n_half, n_half + 1) * step_mm
-    centre = shape.points_plane(reference, s)
-    tang = shape.tangents_plane(reference, s)
+    # the samples of a row lie on a segment: its two ends bound them all; a straight
+    # band is a parallelogram: its corners bound it
+    s_rows = s[[0, -1]] if shape.kappa == 0.0 else s
+    centre = shape.points_plane(reference, s_rows)
+    tang = shape.tangents_plane(reference, s_rows)
     sr, sc = geometry.pixel_spacing
-    # float32 from the start: the maps are float32 for cv2.remap anyway; the left
-    # normal is (-tangent_v, tangent_u)
-    y32 = y.astype(np.float32)[None, :]
-    cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(np.float32)
-    rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(np.float32)
-    # the samples of a row lie on a segment: its two ends bound them all
-    last_col = max(len(y) - 1, 1)
-    ends_c, ends_r = cols[:, ::last_col], rows[:, ::last_col]
+    y_ends = np.array([y[0], y[-1]])
+    ends_c = (centre[:, 0:1] - y_ends * tang[:, 1:2]) / sc
+    ends_r = (centre[:, 1:2] + y_ends * tang[:, 0:1]) / sr
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
     all_inside = bool(
         ends_c.min() >= 0
@@ -247,21 +348,7 @@ def straighten_band(
         and ends_r.min() >= 0
         and ends_r.max() <= last_r
     )
-    if all_inside:
-        inside = np.ones(cols.shape, dtype=bool)
-    else:
-        inside = (cols >= 0) & (cols <= last_c) & (rows >= 0) & (rows <= last_r)
-        if not inside.any():
-            return None
-    return StraightBand(
-        geometry,
-        reference,
-        shape,
-        s,
-        y,
-        widths,
-        cols,
-        rows,
-        inside,
-        all_inside,
-    )
+    band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
+    if not all_inside and not band.inside_frame.any():
+        return None
+    return band

@@ -13,6 +13,9 @@ import numpy as np
 
 __all__ = ["median_rows", "percentile_columns", "percentiles"]
 
+#: rows of at most this many columns are sorted instead of partitioned (same result)
+_SORT_BELOW = 16
+
 
 def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     """numpy's linear interpolation between order statistics (monotone in ``t``)."""
@@ -58,8 +61,11 @@ def median_rows(values: np.ndarray) -> np.ndarray:
     if k == 0:
         return np.full(r, np.nan)
     mid = k // 2
-    kth = [mid - 1, mid] if k % 2 == 0 else [mid]
-    part = np.partition(a, kth, axis=1)
+    if k <= _SORT_BELOW:
+        # a full sort of a few columns beats np.partition's selection set-up
+        part = np.sort(a, axis=1)
+    else:
+        part = np.partition(a, [mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
     if k % 2:
         out = part[:, mid].astype(np.float64)
     else:

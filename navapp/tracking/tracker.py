@@ -491,18 +491,24 @@ class NeedleTracker:
         )
         if fit is None:
             return None
+        y_fit = band.lateral_of(fit.shape)
         if c.edge_refine:
-            fit = self._refine_on_edges(fit, band, strip, s_tip) or fit
-        return self._quality(fit, band, response, level, s_tip, strip, (floor, top), pixels)
+            refined = self._refine_on_edges(fit, y_fit, band, strip, s_tip)
+            if refined is not None:
+                fit, y_fit = refined, band.lateral_of(refined.shape)
+        return self._quality(fit, y_fit, band, response, level, s_tip, strip, (floor, top), pixels)
 
-    def _refine_on_edges(self, fit, band: StraightBand, strip: np.ndarray, s_tip: float):
+    def _refine_on_edges(
+        self, fit, y_fit: np.ndarray, band: StraightBand, strip: np.ndarray, s_tip: float
+    ):
         """Refit on the void's centre taken half-way between its two edges, row by row.
 
         The valley response leans toward the dimmer side when the tissue on the two
         sides differs; the void's edges do not: in each band row the profile across
         the fit is cut at half-way between the void's floor and each side's tissue
         level, and the midpoint of the two cuts is the centre. Rows without a clear
-        void on both sides are skipped. Returns None when too few rows qualify.
+        void on both sides are skipped. ``y_fit`` (R,): the fit's lateral offset in every
+        band row. Returns None when too few rows qualify.
         """
         c = self.config
         step = band.step_y
@@ -512,7 +518,6 @@ class NeedleTracker:
         thin = np.zeros_like(rows)
         thin[:: max(1, round(1.0 / band.step_s))] = True
         rows &= thin
-        y_fit = band.lateral_of(fit.shape)
         prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
         if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
             keep = np.isfinite(prof).all(axis=1)
@@ -668,7 +673,16 @@ class NeedleTracker:
         return v
 
     def _quality(
-        self, fit, band: StraightBand, response, level, s_tip, strip, strip_range, pixels=None
+        self,
+        fit,
+        y_fit: np.ndarray,
+        band: StraightBand,
+        response,
+        level,
+        s_tip,
+        strip,
+        strip_range,
+        pixels=None,
     ) -> Detection | None:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
@@ -677,7 +691,6 @@ class NeedleTracker:
         rows[1::2] = False  # every other row is enough for the statistics
         if rows.sum() < 4:
             return None
-        y_fit = band.lateral_of(fit.shape)
         grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         prof = grid[:, :3]
         valid = np.isfinite(prof).all(axis=1)
