@@ -188,3 +188,28 @@ def test_line_lateral_offset_is_the_general_formula_in_closed_form():
     for other in (ArcShape(1.2, math.radians(2.5)), ArcShape(-0.8, math.radians(-9.0))):
         general = lateral_offset(centre, tang, other, s)
         assert np.allclose(line_lateral_offset(base, other, s), general, rtol=0, atol=1e-12)
+
+
+def test_tip_rows_of_a_straight_band_read_what_sample_across_reads():
+    """The tracker's straight tip profile (a small warped band, then interpolation across
+    its columns) gives sample_across's values."""
+    import cv2
+
+    from navapp.tracking.roi import StraightBand, line_lateral_offset, sample_across
+    from navapp.tracking.tracker import NeedleTracker
+
+    rng = np.random.default_rng(9)
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.35, 0.35), 200, 220)
+    image = cv2.GaussianBlur(rng.normal(100.0, 20.0, (200, 220)).astype(np.float32), (0, 0), 1.5)
+    ref = Reference(np.array([10.0, 12.0]), normalize([0.7, 0.7])[:2])
+    base, det = ArcShape(0.2, math.radians(1.0)), ArcShape(0.4, math.radians(1.5))
+    step, n_half = 0.35, 11
+    s = np.arange(20.0, 40.0, 0.35)
+    offsets = np.array([-3.0, -step, 0.0, step, 3.0])
+    y = np.arange(-n_half, n_half + 1) * step
+    tip_band = StraightBand(g, ref, base, s, y, np.zeros(len(s)), all_inside=True)
+    y_det = line_lateral_offset(base, det, s)
+    got = NeedleTracker._along(tip_band, tip_band.sample(image), y_det, offsets)
+    expected = sample_across(image, g, ref, base, s, y_det[:, None] + offsets, step, n_half)
+    assert np.isfinite(got).all() and np.isfinite(expected).all()
+    assert np.max(np.abs(got - expected)) < 0.01 * float(np.ptp(image))

@@ -48,6 +48,7 @@ from navapp.tracking.roi import (
     StraightBand,
     band_half_width,
     lateral_offset,
+    line_lateral_offset,
     sample_across,
     straighten_band,
 )
@@ -750,22 +751,32 @@ class NeedleTracker:
             return np.zeros(0), np.zeros(0)
         # the rows and columns of a narrow band along the detection band's curve
         s = np.arange(s_start, s_stop + 0.5 * ds, ds)
-        n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
         base = band.shape
-        centre_l, tang_l = base.points_local(s), base.tangents_local(s)
-        y_det = lateral_offset(centre_l, tang_l, det.shape, s)
         offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
-        grid = sample_across(
-            det.pixels,
-            band.geometry,
-            band.reference,
-            base,
-            s,
-            y_det[:, None] + offsets[None, :],
-            step,
-            n_half,
-            (centre_l, tang_l),
-        )
+        n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
+        if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
+            # a small straight band at the tip rows, sampled with one affine warp, then
+            # the same interpolation across its columns as sample_across
+            y = np.arange(-n_half, n_half + 1) * step
+            tip_band = StraightBand(
+                band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
+            )
+            y_det = line_lateral_offset(base, det.shape, s)
+            grid = self._along(tip_band, tip_band.sample(det.pixels), y_det, offsets)
+        else:
+            centre_l, tang_l = base.points_local(s), base.tangents_local(s)
+            y_det = lateral_offset(centre_l, tang_l, det.shape, s)
+            grid = sample_across(
+                det.pixels,
+                band.geometry,
+                band.reference,
+                base,
+                s,
+                y_det[:, None] + offsets[None, :],
+                step,
+                n_half,
+                (centre_l, tang_l),
+            )
         centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
