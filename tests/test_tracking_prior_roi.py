@@ -213,3 +213,20 @@ def test_tip_rows_of_a_straight_band_read_what_sample_across_reads():
     expected = sample_across(image, g, ref, base, s, y_det[:, None] + offsets, step, n_half)
     assert np.isfinite(got).all() and np.isfinite(expected).all()
     assert np.max(np.abs(got - expected)) < 0.01 * float(np.ptp(image))
+
+
+def test_straight_band_to_local_is_the_line_plus_the_lateral_offset():
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 160, 200)
+    ref = Reference(np.array([20.0, 20.0]), normalize([0.8, 0.6])[:2])
+    shape = ArcShape(0.6, math.radians(-5.0), 0.0)
+    band = straighten_band(g, ref, shape, -2.0, 30.0, lambda s: s * 0 + 2.0, 3.0, 0.5, 0.9)
+    rows = np.array([0, 3, 7, len(band.s) - 1])
+    cols = np.array([0.0, 4.5, 10.25, len(band.y) - 1.0])
+    y = band.y[0] + cols * band.step_y
+    normal = np.array([-math.sin(shape.phi), math.cos(shape.phi)])
+    expected = shape.points_local(band.s[rows]) + y[:, None] * normal
+    assert np.allclose(band.to_local(rows, cols), expected, rtol=0, atol=1e-12)
+    # fractional rows too
+    assert np.allclose(
+        band.to_local(rows + 0.5, cols)[:, 0], expected[:, 0] + 0.45 * math.cos(shape.phi)
+    )

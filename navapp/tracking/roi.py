@@ -127,15 +127,7 @@ class StraightBand:
     def _pixel_affine(self) -> np.ndarray:
         """(2, 3) frame pixel (column, row) of strip (column, row) indices, straight bands."""
         sr, sc = self.geometry.pixel_spacing
-        # the first row's point and the tangent, in scalars (see ArcShape.points_plane)
-        shape, ref = self.shape, self.reference
-        cp, sp = math.cos(shape.phi), math.sin(shape.phi)
-        rx, ry = float(ref.tangent[0]), float(ref.tangent[1])
-        s0 = float(self.s[0])
-        x, lat = s0 * cp, shape.e + s0 * sp
-        u0 = float(ref.point[0]) + x * rx - lat * ry
-        v0 = float(ref.point[1]) + x * ry + lat * rx
-        tu, tv = cp * rx - sp * ry, cp * ry + sp * rx
+        u0, v0, tu, tv = _line_pose(self.shape, self.reference, float(self.s[0]))
         dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
         return np.array(
             [
@@ -195,6 +187,13 @@ class StraightBand:
         rows = np.asarray(rows)
         y = self.y[0] + np.asarray(cols, dtype=np.float64) * self.step_y
         out = np.empty((len(y), 2))
+        if self.is_straight:
+            # the line's points (s cos phi, e + s sin phi) plus y along its normal
+            c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
+            s = self.s[0] + rows.astype(np.float64) * self.step_s
+            out[:, 0] = s * c - y * sn
+            out[:, 1] = s * sn + y * c + self.shape.e
+            return out
         if rows.dtype.kind in "iu":
             centre, tang = self.centre_local
             centre, tang = centre[rows], tang[rows]
@@ -217,6 +216,17 @@ class StraightBand:
             return line_lateral_offset(self.shape, other, self.s)
         centre, tang = self.centre_local
         return lateral_offset(centre, tang, other, self.s)
+
+
+def _line_pose(line: ArcShape, ref: Reference, s: float) -> tuple[float, float, float, float]:
+    """Point (u, v) plane mm and unit tangent (du, dv) of the straight ``line`` at arc
+    length ``s`` mm, in scalars (the formulas of :meth:`ArcShape.points_plane`)."""
+    cp, sp = math.cos(line.phi), math.sin(line.phi)
+    rx, ry = float(ref.tangent[0]), float(ref.tangent[1])
+    x, lat = s * cp, line.e + s * sp
+    u = float(ref.point[0]) + x * rx - lat * ry
+    v = float(ref.point[1]) + x * ry + lat * rx
+    return u, v, cp * rx - sp * ry, cp * ry + sp * rx
 
 
 def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.ndarray:
@@ -332,22 +342,30 @@ def straighten_band(
     y_max = float(np.max(widths)) + context_mm
     n_half = int(np.ceil(y_max / step_mm))
     y = np.arange(-n_half, n_half + 1) * step_mm
-    # the samples of a row lie on a segment: its two ends bound them all; a straight
-    # band is a parallelogram: its corners bound it
-    s_rows = s[[0, -1]] if shape.kappa == 0.0 else s
-    centre = shape.points_plane(reference, s_rows)
-    tang = shape.tangents_plane(reference, s_rows)
     sr, sc = geometry.pixel_spacing
-    y_ends = np.array([y[0], y[-1]])
-    ends_c = (centre[:, 0:1] - y_ends * tang[:, 1:2]) / sc
-    ends_r = (centre[:, 1:2] + y_ends * tang[:, 0:1]) / sr
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
-    all_inside = bool(
-        ends_c.min() >= 0
-        and ends_c.max() <= last_c
-        and ends_r.min() >= 0
-        and ends_r.max() <= last_r
-    )
+    y0, y1 = float(y[0]), float(y[-1])
+    if shape.kappa == 0.0:
+        # a straight band is a parallelogram: its four corners bound it
+        all_inside = True
+        for s_row in (float(s[0]), float(s[-1])):
+            u, v, tu, tv = _line_pose(shape, reference, s_row)
+            for y_end in (y0, y1):
+                col, row = (u - y_end * tv) / sc, (v + y_end * tu) / sr
+                all_inside &= 0 <= col <= last_c and 0 <= row <= last_r
+    else:
+        # the samples of a row lie on a segment: its two ends bound them all
+        centre = shape.points_plane(reference, s)
+        tang = shape.tangents_plane(reference, s)
+        y_ends = np.array([y0, y1])
+        ends_c = (centre[:, 0:1] - y_ends * tang[:, 1:2]) / sc
+        ends_r = (centre[:, 1:2] + y_ends * tang[:, 0:1]) / sr
+        all_inside = bool(
+            ends_c.min() >= 0
+            and ends_c.max() <= last_c
+            and ends_r.min() >= 0
+            and ends_r.max() <= last_r
+        )
     band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
     if not all_inside and not band.inside_frame.any():
         return None

@@ -15,6 +15,9 @@ __all__ = ["median_rows", "percentile_columns", "percentiles"]
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
+#: percentiles of at most this many values sort them (measured faster than a
+#: multi-kth np.partition here)
+_SORT_PERCENTILES_BELOW = 4096
 
 
 def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -41,6 +44,8 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     if n <= 64:
         # a Python sort beats np.partition's call overhead on a few dozen values
         part = sorted(a.tolist())
+    elif n <= _SORT_PERCENTILES_BELOW:
+        part = np.sort(a)
     else:
         part = np.partition(a, sorted({r for lo, hi, _ in ranks for r in (lo, hi)}))
     out = []
