@@ -514,18 +514,13 @@ class NeedleTracker:
         c = self.config
         step = band.step_y
         rel, centre, left_cols, right_cols = self._edge_columns(step)
-        rows = (band.s >= 0.0) & (band.s <= min(s_tip, float(band.s[-1])))
         # about one row per millimetre: neighbouring rows are not independent
-        thin = np.zeros_like(rows)
-        thin[:: max(1, round(1.0 / band.step_s))] = True
-        rows &= thin
-        prof = self._along(band, strip, y_fit, rel, rows)  # (R', K)
+        rows_idx = _band_rows(band, 0.0, min(s_tip, float(band.s[-1])), round(1.0 / band.step_s))
+        prof = self._along(band, strip, y_fit, rel, rows_idx)  # (R', K)
         if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
             keep = np.isfinite(prof).all(axis=1)
             prof = prof[keep]
-            rows_idx = np.nonzero(rows)[0][keep]
-        else:
-            rows_idx = np.nonzero(rows)[0]
+            rows_idx = rows_idx[keep]
         if prof.shape[0] < 8:
             return None
         floor = prof[:, centre].min(axis=1)
@@ -649,13 +644,17 @@ class NeedleTracker:
         """``values`` (R, C) of the band along ``shape`` shifted sideways by ``offsets`` (K,) mm.
 
         ``shape`` may also be its precomputed :meth:`StraightBand.lateral_of` (R,).
-        Returns (R, K) (or only the selected ``rows``): linear interpolation across
-        the band's columns; NaN outside the band or the frame.
+        Returns (R, K) (or only the selected ``rows``, a mask or indices): linear
+        interpolation across the band's columns; NaN outside the band or the frame.
         """
         y_fit = shape if isinstance(shape, np.ndarray) else band.lateral_of(shape)
-        r = np.arange(values.shape[0])
-        if rows is not None:
-            y_fit, r = y_fit[rows], r[rows]
+        if rows is None:
+            r = np.arange(values.shape[0])
+        elif rows.dtype == bool:
+            r = np.nonzero(rows)[0]
+            y_fit = y_fit[r]
+        else:
+            r, y_fit = rows, y_fit[rows]
         pos = (
             y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
         ) / band.step_y
@@ -688,9 +687,8 @@ class NeedleTracker:
         """Accept the refit when its response stands out from parallel lines beside it."""
         c = self.config
         s_check = max(min(s_tip, float(band.s[-1])), c.min_length_mm)
-        rows = (band.s >= 0.0) & (band.s <= s_check)
-        rows[1::2] = False  # every other row is enough for the statistics
-        if rows.sum() < 4:
+        rows = _band_rows(band, 0.0, s_check, 2)  # every other row is enough for the statistics
+        if len(rows) < 4:
             return None
         grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         prof = grid[:, :3]
@@ -712,9 +710,7 @@ class NeedleTracker:
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
-        coverage = float(np.count_nonzero(prof > centre + 2.0 * spread)) / max(
-            int(np.count_nonzero(rows)), 1
-        )
+        coverage = float(np.count_nonzero(prof > centre + 2.0 * spread)) / len(rows)
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
@@ -856,6 +852,15 @@ class NeedleTracker:
         self._end_rejected = []
         fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
         return fused.arc_mm, fused.source
+
+
+def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
+    """Indices (R',) of the band rows with ``s_lo <= s <= s_hi`` whose index is a multiple
+    of ``every``, ascending (the band's ``s`` is sorted)."""
+    every = max(int(every), 1)
+    first = int(np.searchsorted(band.s, s_lo, side="left"))
+    stop = int(np.searchsorted(band.s, s_hi, side="right"))
+    return np.arange(-(-first // every) * every, stop, every)
 
 
 def _plane_pose(shape: ArcShape, ref, s: float) -> tuple[float, float, float, float]:
