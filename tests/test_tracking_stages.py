@@ -272,3 +272,16 @@ def test_gated_update_leading_matches_the_general_update(m):
     assert np.allclose(leading.x, general.x, rtol=0, atol=1e-12)
     assert np.allclose(leading.P, general.P, rtol=0, atol=1e-12)
     assert not leading.gated_update_leading(x[:m] + 100.0, R, CHI2_999[m]).accepted
+
+
+def test_two_dimensional_peak_refinement_equals_the_general_one():
+    from navapp.tracking.hough import _peak_refined, _peak_refined_2d
+
+    rng = np.random.default_rng(11)
+    for shape in [(17, 17), (9, 5), (3, 31)]:
+        for _ in range(20):
+            acc = rng.random(shape)
+            if rng.random() < 0.3:  # maxima on the border too
+                acc[0, rng.integers(shape[1])] = 2.0
+            _, refined, value = _peak_refined(acc)
+            assert _peak_refined_2d(acc) == pytest.approx((*refined, value), abs=1e-12)

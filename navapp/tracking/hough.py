@@ -74,6 +74,23 @@ def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], 
     return tuple(int(i) for i in idx), tuple(refined), centre
 
 
+def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
+    """:func:`_peak_refined` of a 2D accumulator (rows, columns) in scalars:
+    the refined row and column of the maximum and its value."""
+    n_r, n_c = acc.shape
+    flat_i = int(np.argmax(acc))
+    i, j = divmod(flat_i, n_c)
+    row = acc[i].tolist()
+    centre = row[j]
+    rf = (
+        i + _parabolic_offset(float(acc[i - 1, j]), centre, float(acc[i + 1, j]))
+        if 0 < i < n_r - 1
+        else float(i)
+    )
+    cf = j + _parabolic_offset(row[j - 1], centre, row[j + 1]) if 0 < j < n_c - 1 else float(j)
+    return rf, cf, float(centre)
+
+
 @dataclass(frozen=True)
 class LinePeak:
     """Strongest line ``x cos(theta) + y sin(theta) = rho``: rho in point units, theta rad."""
@@ -121,7 +138,7 @@ def hough_lines_bounded(
     ri += np.arange(n_theta)
     full = np.bincount(ri.ravel(), weights=np.repeat(w, n_theta), minlength=(n_rho + 2) * n_theta)
     acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
-    _, (r_f, t_f), v = _peak_refined(acc)
+    r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
 

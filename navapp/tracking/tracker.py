@@ -691,17 +691,21 @@ class NeedleTracker:
         if len(rows) < 4:
             return None
         grid = self._along(band, response, y_fit, self._quality_lateral, rows)
-        prof = grid[:, :3]
-        valid = np.isfinite(prof).all(axis=1)
-        if valid.sum() < 4:
-            return None
-        prof = prof[valid].max(axis=1)
-        nulls = grid[:, 3:]
-        keep = np.count_nonzero(~np.isnan(nulls), axis=0) > 0.5 * nulls.shape[0]
-        if keep.sum() < 4:
-            return None
-        nulls = nulls[:, keep]
-        nulls[np.isnan(nulls)] = 0.0
+        if math.isfinite(float(grid.sum())):
+            # the usual case: every sample inside the band
+            prof, nulls = grid[:, :3].max(axis=1), grid[:, 3:]
+        else:
+            prof = grid[:, :3]
+            valid = np.isfinite(prof).all(axis=1)
+            if valid.sum() < 4:
+                return None
+            prof = prof[valid].max(axis=1)
+            nulls = grid[:, 3:]
+            keep = np.count_nonzero(~np.isnan(nulls), axis=0) > 0.5 * nulls.shape[0]
+            if keep.sum() < 4:
+                return None
+            nulls = nulls[:, keep]
+            nulls[np.isnan(nulls)] = 0.0
         null = percentile_columns(nulls, c.score_quantile)
         score = float(percentiles(prof, (c.score_quantile,))[0])
         centre = float(percentiles(null, (50.0,))[0])
