@@ -285,3 +285,16 @@ def test_two_dimensional_peak_refinement_equals_the_general_one():
                 acc[0, rng.integers(shape[1])] = 2.0
             _, refined, value = _peak_refined(acc)
             assert _peak_refined_2d(acc) == pytest.approx((*refined, value), abs=1e-12)
+
+
+@pytest.mark.parametrize("kappa", [0.0, 1.0 / 80.0, -1.0 / 300.0])
+def test_coordinates_local_inverts_points_plus_normal_offsets(kappa):
+    """A point ``lateral`` mm along the curve's left normal at arc length ``s`` comes
+    back as (s, lateral): lines (rotation path) and arcs alike."""
+    shape = ArcShape(0.8, math.radians(-7.0), kappa)
+    s = np.linspace(-3.0, 60.0, 40)
+    lateral = np.linspace(-4.0, 4.0, 40)
+    t = shape.tangents_local(s)
+    q = shape.points_local(s) + lateral[:, None] * np.column_stack([-t[:, 1], t[:, 0]])
+    s_back, lat_back = shape.coordinates_local(q)
+    assert np.allclose(s_back, s, atol=1e-9) and np.allclose(lat_back, lateral, atol=1e-9)

@@ -153,14 +153,16 @@ class ArcShape:
         """
         q = np.asarray(q, dtype=np.float64)
         c, sn = math.cos(self.phi), math.sin(self.phi)
+        k = self.kappa
+        if k == 0.0:
+            # one rotation of the points, then the start point's offsets
+            m = q @ np.array([[c, -sn], [sn, c]])
+            return m[:, 0] - self.e * sn, m[:, 1] - self.e * c
         n = (-sn, c)
         dx = q[:, 0]
         dy = q[:, 1] - self.e
         along = dx * c + dy * sn
         across = dy * c - dx * sn
-        k = self.kappa
-        if k == 0.0:
-            return along, across
         extent = float(np.max(np.abs(along), initial=0.0))
         if abs(k) * extent < 1e-6:
             # second-order correction keeps tiny curvatures consistent with the arc
