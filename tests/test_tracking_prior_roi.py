@@ -230,3 +230,34 @@ def test_straight_band_to_local_is_the_line_plus_the_lateral_offset():
     assert np.allclose(
         band.to_local(rows + 0.5, cols)[:, 0], expected[:, 0] + 0.45 * math.cos(shape.phi)
     )
+
+
+def test_along_two_lines_by_one_warp_equals_the_general_interpolation():
+    """_along_lines (one warpAffine of the strip) reads what NeedleTracker._along reads
+    for a straight band, a straight fit, equally spaced offsets and rows."""
+    import cv2
+
+    from navapp.tracking.tracker import NeedleTracker, _along_lines, _lines_inside
+
+    rng = np.random.default_rng(21)
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.35, 0.35), 300, 300)
+    image = cv2.GaussianBlur(rng.normal(100.0, 20.0, (300, 300)).astype(np.float32), (0, 0), 1.5)
+    ref = Reference(np.array([20.0, 25.0]), normalize([0.8, 0.6])[:2])
+    band_shape, fit = ArcShape(0.1, math.radians(0.5)), ArcShape(0.6, math.radians(2.0))
+    band = straighten_band(
+        g, ref, band_shape, -2.0, 50.0, lambda s: np.full(np.shape(s), 3.0), 4.0, 0.35, 0.7
+    )
+    strip = band.sample(image)
+    y_fit = band.lateral_of(fit)
+    rows = np.arange(3, len(band.s) - 2, 3)
+    assert _lines_inside(band, fit, rows)
+    offsets = -5.0 + 0.35 * np.arange(29)
+    got = _along_lines(band, strip, y_fit, -5.0, 0.35, 29, rows)
+    expected = NeedleTracker._along(band, strip, y_fit, offsets, rows)
+    finite = np.isfinite(expected)
+    assert finite.sum() > 0.8 * finite.size
+    # NaN (a neighbour outside the band) alike, except within 1/32 column of the edge
+    assert np.count_nonzero(np.isfinite(got) != finite) <= 2
+    both = finite & np.isfinite(got)
+    assert np.max(np.abs(got[both] - expected[both])) < 0.01 * float(np.ptp(strip))
+    assert not _lines_inside(band, ArcShape(0.6, 0.0, 1e-3), rows)

@@ -78,7 +78,7 @@ def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
     """:func:`_peak_refined` of a 2D accumulator (rows, columns) in scalars:
     the refined row and column of the maximum and its value."""
     n_r, n_c = acc.shape
-    flat_i = int(np.argmax(acc))
+    flat_i = int(acc.argmax())
     i, j = divmod(flat_i, n_c)
     row = acc[i].tolist()
     centre = row[j]

@@ -339,7 +339,7 @@ def straighten_band(
         return None
     s = np.arange(s_start_mm, s_end_mm + 0.5 * ds, ds)
     widths = np.asarray(half_width(s), dtype=np.float64)
-    y_max = float(np.max(widths)) + context_mm
+    y_max = float(widths.max()) + context_mm
     n_half = int(np.ceil(y_max / step_mm))
     y = np.arange(-n_half, n_half + 1) * step_mm
     sr, sc = geometry.pixel_spacing

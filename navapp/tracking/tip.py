@@ -213,7 +213,7 @@ def find_void_end(
     a, b = (max(round(x / step), 1) for x in inner_mm)
     width = b - a + 1
     n = len(v)
-    idx = np.nonzero((s >= expected_mm - search_mm) & (s <= expected_mm + search_mm))[0]
+    idx = ((s >= expected_mm - search_mm) & (s <= expected_mm + search_mm)).nonzero()[0]
     idx = idx[(idx - b >= 0) & (idx + b < n)]
     if len(idx) < 3:
         return None
@@ -225,23 +225,23 @@ def find_void_end(
     ok = np.isfinite(before) & np.isfinite(beyond)
     stepv = np.where(ok, beyond - before, -np.inf)
     noise = max(float(noise), 1e-12)
-    best_val = float(np.max(stepv))
+    best_val = float(stepv.max())
     if not np.isfinite(best_val) or best_val < min_step * noise:
         return None
     interior = np.zeros(len(idx), dtype=bool)
     interior[1:-1] = (stepv[1:-1] >= stepv[:-2]) & (stepv[1:-1] >= stepv[2:])
-    cand = np.nonzero(interior & (stepv >= max(relative_peak * best_val, min_step * noise)))[0]
+    cand = (interior & (stepv >= max(relative_peak * best_val, min_step * noise))).nonzero()[0]
     if len(cand) == 0:
-        cand = np.array([int(np.argmax(stepv))])
-    j = int(cand[np.argmin(np.abs(s[idx[cand]] - expected_mm))])
+        cand = np.array([int(stepv.argmax())])
+    j = int(cand[np.abs(s[idx[cand]] - expected_mm).argmin()])
     i = int(idx[j])
     half = 0.5 * (before[j] + beyond[j])
     # refine: the upward crossing of half-way nearest to the candidate, within the windows
     lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
     seg = v[lo_i : hi_i + 2]
-    cross = np.nonzero((seg[:-1] < half) & (seg[1:] >= half))[0]
+    cross = ((seg[:-1] < half) & (seg[1:] >= half)).nonzero()[0]
     if len(cross):
-        k = int(cross[np.argmin(np.abs(cross + lo_i - i))]) + lo_i
+        k = int(cross[np.abs(cross + lo_i - i).argmin()]) + lo_i
         frac = (half - v[k]) / max(v[k + 1] - v[k], 1e-12)
         end = float(s[k] + frac * step)
         slope = (v[k + 1] - v[k]) / step

@@ -35,6 +35,7 @@ import math
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from navapp.geometry import PlaneGeometry, normalize
@@ -215,6 +216,15 @@ class NeedleTracker:
         self._edge_columns_cache: dict[float, tuple] = {}
         offsets = np.asarray(self.config.null_offsets_mm, dtype=np.float64)
         self._quality_lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
+        # the same offsets as columns of an equally spaced grid (first, step, count,
+        # columns) for _along_lines: 0.1 mm divides every offset of the defaults
+        fine = 0.1
+        lo = float(self._quality_lateral.min())
+        cols = np.rint((self._quality_lateral - lo) / fine).astype(np.intp)
+        if np.allclose(lo + cols * fine, self._quality_lateral, atol=1e-9):
+            self._quality_grid = (lo, fine, int(cols.max()) + 1, cols)
+        else:
+            self._quality_grid = None
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
 
     # ---------------------------------------------------------------- set-up
@@ -473,7 +483,7 @@ class NeedleTracker:
         if not level.usable:
             return None
         cand = band.band_mask() & (response > level.level)
-        rows_i, cols_i = np.nonzero(cand)
+        rows_i, cols_i = cand.nonzero()
         if len(rows_i) < 10:
             return None
         local = band.to_local(rows_i, cols_i)
@@ -516,8 +526,11 @@ class NeedleTracker:
         rel, centre, left_cols, right_cols = self._edge_columns(step)
         # about one row per millimetre: neighbouring rows are not independent
         rows_idx = _band_rows(band, 0.0, min(s_tip, float(band.s[-1])), round(1.0 / band.step_s))
-        prof = self._along(band, strip, y_fit, rel, rows_idx)  # (R', K)
-        if prof.shape[0] < 8 or not np.all(np.isfinite(prof)):
+        if _lines_inside(band, fit.shape, rows_idx):
+            prof = _along_lines(band, strip, y_fit, float(rel[0]), step, len(rel), rows_idx)
+        else:
+            prof = self._along(band, strip, y_fit, rel, rows_idx)  # (R', K)
+        if prof.shape[0] < 8 or not np.isfinite(prof).all():
             keep = np.isfinite(prof).all(axis=1)
             prof = prof[keep]
             rows_idx = rows_idx[keep]
@@ -545,7 +558,7 @@ class NeedleTracker:
         seg[n:, : right.shape[1]] = right
         level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
         above = seg >= level[:, None]
-        first = np.argmax(above, axis=1)
+        first = above.argmax(axis=1)
         r2 = np.arange(2 * n)
         found = above[r2, first] & (first > 0)
         j1 = np.maximum(first, 1)
@@ -651,7 +664,7 @@ class NeedleTracker:
         if rows is None:
             r = np.arange(values.shape[0])
         elif rows.dtype == bool:
-            r = np.nonzero(rows)[0]
+            r = rows.nonzero()[0]
             y_fit = y_fit[r]
         else:
             r, y_fit = rows, y_fit[rows]
@@ -690,7 +703,11 @@ class NeedleTracker:
         rows = _band_rows(band, 0.0, s_check, 2)  # every other row is enough for the statistics
         if len(rows) < 4:
             return None
-        grid = self._along(band, response, y_fit, self._quality_lateral, rows)
+        if self._quality_grid is not None and _lines_inside(band, fit.shape, rows):
+            lo, step, n, cols = self._quality_grid
+            grid = _along_lines(band, response, y_fit, lo, step, n, rows)[:, cols]
+        else:
+            grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         if math.isfinite(float(grid.sum())):
             # the usual case: every sample inside the band
             prof, nulls = grid[:, :3].max(axis=1), grid[:, 3:]
@@ -856,6 +873,48 @@ class NeedleTracker:
         self._end_rejected = []
         fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
         return fused.arc_mm, fused.source
+
+
+def _lines_inside(band: StraightBand, shape: ArcShape, rows: np.ndarray) -> bool:
+    """Whether :func:`_along_lines` applies: a straight band inside the frame, a straight
+    ``shape`` and at least two equally spaced ``rows`` (indices)."""
+    return band.is_straight and shape.kappa == 0.0 and band.all_inside and len(rows) >= 2
+
+
+def _along_lines(
+    band: StraightBand,
+    values: np.ndarray,
+    y_fit: np.ndarray,
+    first_offset: float,
+    offset_step: float,
+    n_offsets: int,
+    rows: np.ndarray,
+) -> np.ndarray:
+    """:meth:`NeedleTracker._along` of a straight band along a straight fit, at the
+    equally spaced offsets ``first_offset + k offset_step`` (k < n_offsets, mm) and the
+    equally spaced ``rows`` (R',): the fit's lateral offset ``y_fit`` (R,) is affine in
+    the row, so the samples are one affine image of ``values`` (R, C) float32.
+
+    One ``cv2.warpAffine``: whole rows (no blend between rows), linear across the
+    columns at 1/32 column; NaN where a neighbour lies outside the band. (R', K) float32.
+    """
+    r0, every = int(rows[0]), int(rows[1] - rows[0])
+    dy = band.step_y
+    per_row = float(y_fit[-1] - y_fit[0]) / max(len(y_fit) - 1, 1)
+    m = np.array(
+        [
+            [offset_step / dy, every * per_row / dy, (y_fit[r0] + first_offset - band.y[0]) / dy],
+            [0.0, float(every), float(r0)],
+        ]
+    )
+    return cv2.warpAffine(
+        values,
+        m,
+        (n_offsets, len(rows)),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=float("nan"),
+    )
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
