@@ -12,15 +12,23 @@ def test_percentiles_match_numpy(n):
     x = rng.normal(size=n).astype(np.float32)
     qs = (0.0, 1.0, 25.0, 50.0, 75.0, 95.0, 99.0, 100.0)
     np.testing.assert_allclose(percentiles(x, qs), np.percentile(x, qs), rtol=1e-6, atol=1e-7)
+    for n in (50, 300, 5000):  # Python sort, np.sort and np.partition paths
+        y = np.round(rng.normal(size=n), 1)  # ties too
+        qs = (1.0, 25.0, 50.0, 99.0)
+        np.testing.assert_allclose(percentiles(y, qs), np.percentile(y, qs), rtol=0, atol=1e-12)
     x2 = x.reshape(1, -1)
     assert percentiles(x2[:, ::2], (50.0,))[0] == pytest.approx(np.median(x2[:, ::2]))
 
 
-@pytest.mark.parametrize("k", [1, 2, 5, 8])
+@pytest.mark.parametrize("k", [1, 2, 5, 8, 17, 40])
 def test_median_rows_and_percentile_columns_match_numpy(k):
     rng = np.random.default_rng(k)
     a = rng.normal(size=(30, k))
     np.testing.assert_allclose(median_rows(a), np.median(a, axis=1))
+    np.testing.assert_allclose(median_rows(a, finite=True), np.median(a, axis=1))
+    np.testing.assert_allclose(
+        median_rows(a.astype(np.float32)), np.median(a.astype(np.float32), axis=1)
+    )
     np.testing.assert_allclose(percentile_columns(a, 50.0), np.percentile(a, 50.0, axis=0))
     np.testing.assert_allclose(percentile_columns(a, 37.0), np.percentile(a, 37.0, axis=0))
 

@@ -56,10 +56,11 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     return np.array(out)
 
 
-def median_rows(values: np.ndarray) -> np.ndarray:
+def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
     """Median (R,) of every row of ``values`` (R, K), float64; NaN for rows holding a NaN.
 
-    Same as ``np.median(values, axis=1)``.
+    Same as ``np.median(values, axis=1)``. ``finite=True``: the caller guarantees no
+    NaN (the check is skipped).
     """
     a = np.asarray(values)
     r, k = a.shape
@@ -75,7 +76,7 @@ def median_rows(values: np.ndarray) -> np.ndarray:
         out = part[:, mid].astype(np.float64)
     else:
         out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
-    if a.dtype.kind == "f":
+    if a.dtype.kind == "f" and not finite:
         bad = np.isnan(a).any(axis=1)
         if bad.any():
             out[bad] = np.nan

@@ -537,8 +537,8 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = prof[:, centre].min(axis=1)
-        left_lv = median_rows(prof[:, left_cols])
-        right_lv = median_rows(prof[:, right_cols])
+        left_lv = median_rows(prof[:, left_cols], finite=True)
+        right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
         p1, p99 = percentiles(prof, (1.0, 99.0))
         span = float(p99 - p1)
@@ -769,7 +769,6 @@ class NeedleTracker:
         # the rows and columns of a narrow band along the detection band's curve
         s = np.arange(s_start, s_stop + 0.5 * ds, ds)
         base = band.shape
-        offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
         n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
@@ -779,8 +778,16 @@ class NeedleTracker:
                 band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
             )
             y_det = line_lateral_offset(base, det.shape, s)
-            grid = self._along(tip_band, tip_band.sample(det.pixels), y_det, offsets)
+            tip_strip = tip_band.sample(det.pixels)
+            rows = np.arange(len(s))
+            # the centre's three columns and the two sides, each equally spaced
+            v = c.valley_offset_mm
+            across = _along_lines(tip_band, tip_strip, y_det, -step, step, 3, rows)
+            sides = _along_lines(tip_band, tip_strip, y_det, -v, 2.0 * v, 2, rows)
+            centre = (across[:, 0] + across[:, 1] + across[:, 2]) / 3.0
+            side = np.minimum(sides[:, 0], sides[:, 1])
         else:
+            offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
             centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             y_det = lateral_offset(centre_l, tang_l, det.shape, s)
             grid = sample_across(
@@ -794,8 +801,8 @@ class NeedleTracker:
                 n_half,
                 (centre_l, tang_l),
             )
-        centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
-        side = np.minimum(grid[:, 0], grid[:, 4])
+            centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
+            side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
         centre[~(visibility >= c.min_visibility)] = np.nan
@@ -810,7 +817,7 @@ class NeedleTracker:
             return None
         # intensity noise: spread of successive differences along the needle
         seen = prof[finite]
-        d = np.diff(seen)
+        d = seen[1:] - seen[:-1]
         noise = 1.4826 * float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
         noise /= math.sqrt(2.0)
         return find_void_end(
