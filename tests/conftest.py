@@ -32,3 +32,19 @@ def no_thread_leak():
         time.sleep(0.05)
     names = ", ".join(sorted(t.name for t in extra))
     pytest.fail(f"threads left running after the test: {names}")
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, no_thread_leak):
+    """A shown :class:`navapp.ui.main_window.MainWindow` (1280x860, offscreen), closed after
+    the test; closing must leave no prop in the views (the scene is unloaded)."""
+    from navapp.ui.main_window import MainWindow
+
+    win = MainWindow(recent_path=tmp_path / "recent.json")
+    qtbot.addWidget(win)
+    win.resize(1280, 860)
+    win.show()
+    qtbot.waitExposed(win)
+    yield win
+    win.close()
+    assert win.scene.views["axial"].renderer.GetViewProps().GetNumberOfItems() == 0

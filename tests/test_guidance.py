@@ -29,14 +29,14 @@ from navapp.guidance import (
     tracking_overlay,
 )
 from navapp.igtl.messages import StringMessage, TransformMessage
+from navapp.imaging import PhantomSpec
 from navapp.imaging.phantom import make_phantom
-from navapp.planning import Plan
+from navapp.planning import Plan, demo_calibration_ras, demo_plan
 from navapp.robot.link import RobotLink
 from navapp.robot.virtual_robot import VirtualRobot
 from navapp.scanner import NeedleSegment, ScannerLink, SimulatedScanner, paint_needle, reslice
 from navapp.sequence import Frame
 from navapp.tracking import TrackStatus
-from navapp.ui.app import demo_calibration_ras, demo_plan_lps
 
 #: Tracked frames must put the tip this close (mm) to the virtual robot's true tip.
 #: Measured on the loopback test below (1 mm pixels, 1.2 mm needle, Rician noise sigma
@@ -184,8 +184,8 @@ def _to_targeting(link: RobotLink, plan: Plan) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_loop_on_loopback_tracks_the_virtual_needle_and_reports_npos(phantom, no_thread_leak):
-    target, entry = demo_plan_lps(phantom)
-    plan = Plan(target, entry)
+    plan = demo_plan(PhantomSpec().inclusion_center, phantom.bounds_lps)
+    target = plan.target_lps
     truth: list[tuple[float, np.ndarray]] = []  # (time painted, true tip) per frame
     robot = VirtualRobot().start()
     closers = [robot.stop]

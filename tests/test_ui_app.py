@@ -20,7 +20,6 @@ except Exception as exc:  # pragma: no cover - machines without libOSMesa
 
 from navapp.imaging import PhantomSpec
 from navapp.ui.app import Demo, demo_plan_lps
-from navapp.ui.main_window import MainWindow
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -34,17 +33,6 @@ def headless_env(tmp_path) -> dict:
     env["NAVAPP_CACHE_DIR"] = str(tmp_path / "cache")
     env["PYTHONPATH"] = str(REPO)
     return env
-
-
-@pytest.fixture
-def window(qtbot, tmp_path, no_thread_leak):
-    win = MainWindow(recent_path=tmp_path / "recent.json")
-    qtbot.addWidget(win)
-    win.resize(1280, 860)
-    win.show()
-    qtbot.waitExposed(win)
-    yield win
-    win.close()
 
 
 def test_open_demo_volume_through_the_file_menu_then_a_dicom_folder(window, qtbot, monkeypatch):

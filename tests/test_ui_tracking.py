@@ -26,18 +26,6 @@ from navapp.guidance import GuidanceUpdate, LiveTracker
 from navapp.robot.link import RobotLink
 from navapp.tracking import TrackStatus
 from navapp.ui.app import demo_calibration_ras, demo_plan_lps
-from navapp.ui.main_window import MainWindow
-
-
-@pytest.fixture
-def window(qtbot, tmp_path, no_thread_leak):
-    win = MainWindow(recent_path=tmp_path / "recent.json")
-    qtbot.addWidget(win)
-    win.resize(1280, 860)
-    win.show()
-    qtbot.waitExposed(win)
-    yield win
-    win.close()
 
 
 def test_start_tracking_needs_both_links(window, monkeypatch):

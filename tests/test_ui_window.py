@@ -50,18 +50,6 @@ def spin_until(qtbot, condition, timeout_ms: int = 10000) -> None:
 
 
 @pytest.fixture
-def window(qtbot, tmp_path, no_thread_leak):
-    win = MainWindow(recent_path=tmp_path / "recent.json")
-    qtbot.addWidget(win)
-    win.resize(1280, 860)
-    win.show()
-    qtbot.waitExposed(win)
-    yield win
-    win.close()
-    assert win.scene.views["axial"].renderer.GetViewProps().GetNumberOfItems() == 0
-
-
-@pytest.fixture
 def loaded(window, qtbot):
     window.session.set_volume(make_volume(), "test block")
     qtbot.wait(20)
