@@ -195,9 +195,10 @@ def find_void_end(
     """Where the needle's dark void ends along the needle, from the centreline intensity.
 
     ``intensity`` (M,) is the (smoothed) image along the needle at arc lengths
-    ``profile_s`` (M,) mm. A void ends with a *step up*: for every candidate ``s`` in
-    ``expected_mm +- search_mm`` the step is ``median(I beyond) - median(I before)``,
-    the medians taken over ``inner_mm`` (from, to) mm on either side, a robust
+    ``profile_s`` (M,) mm (ascending, equally spaced). A void ends with a *step up*: for
+    every candidate ``s`` in ``expected_mm +- search_mm`` the step is
+    ``median(I beyond) - median(I before)``, the medians taken over ``inner_mm``
+    (from, to) mm on either side, a robust
     matched filter for a step that ignores the texture further away. Candidates are
     the local maxima of the step at least ``min_step`` noise units and
     ``relative_peak`` of the largest one; the one nearest ``expected_mm`` wins
@@ -213,10 +214,12 @@ def find_void_end(
     a, b = (max(round(x / step), 1) for x in inner_mm)
     width = b - a + 1
     n = len(v)
-    idx = ((s >= expected_mm - search_mm) & (s <= expected_mm + search_mm)).nonzero()[0]
-    idx = idx[(idx - b >= 0) & (idx + b < n)]
-    if len(idx) < 3:
+    # candidates: s within the search window (s ascending) with both windows inside
+    first = max(int(s.searchsorted(expected_mm - search_mm, side="left")), b)
+    stop = min(int(s.searchsorted(expected_mm + search_mm, side="right")), n - b)
+    if stop - first < 3:
         return None
+    idx = np.arange(first, stop)
     # both windows of every candidate in one gather and one partition: the rows
     # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond)
     starts = np.concatenate([idx - b, idx + a])
