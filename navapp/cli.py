@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "navapp.commands.tracking",
     "navapp.commands.track",
     "navapp.commands.render",
+    "navapp.commands.series",
     "navapp.commands.links",
     "navapp.commands.app",
 )
