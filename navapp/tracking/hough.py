@@ -357,7 +357,7 @@ def fit_arc(
     wsum = float(wi.sum())
     if wsum <= 0:
         return None
-    rms = float(np.sqrt(float(np.dot(wi * yi, yi)) / wsum))
+    rms = math.sqrt(float((wi * yi) @ yi) / wsum)
     covered = max(float(si.max() - si.min()), correlation_mm)
     n_independent = covered / correlation_mm
     jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
@@ -375,13 +375,14 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     For two parameters as tuples of floats (see :func:`_solve_small`).
     """
     ws = w * s
-    m0, m1, m2 = float(w.sum()), float(ws.sum()), float(np.dot(ws, s))
-    r0, r1 = float(np.dot(w, y)), float(np.dot(ws, y))
+    # ``@`` of 1-D arrays is their dot product, without np.dot's Python dispatcher
+    m0, m1, m2 = float(w.sum()), float(ws.sum()), float(ws @ s)
+    r0, r1 = float(w @ y), float(ws @ y)
     if n_par == 2:
         return (m0, m1, m1, m2), (r0, r1)
     wss = ws * s
-    m3, m4 = float(np.dot(wss, s)), float(np.dot(wss * s, s))
-    r2 = 0.5 * float(np.dot(wss, y))
+    m3, m4 = float(wss @ s), float((wss * s) @ s)
+    r2 = 0.5 * float(wss @ y)
     jtj = np.array([[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]])
     return jtj, np.array([r0, r1, r2])
 

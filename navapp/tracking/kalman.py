@@ -197,8 +197,9 @@ class KalmanFilter:
             return GatedUpdate(False, d2, gate)
         K = p_col / s
         # (I - K e^T) P (I - K e^T)^T + r K K^T
-        A = P - np.outer(K, P[index, :])
-        P_new = A - np.outer(A[:, index], K) + float(r) * np.outer(K, K)
+        k_col = K[:, None]
+        A = P - k_col * P[index, :]
+        P_new = A - A[:, index, None] * K + float(r) * (k_col * K)
         self._x = x + K * y
         self._P = 0.5 * (P_new + P_new.T)
         return GatedUpdate(True, d2, gate)

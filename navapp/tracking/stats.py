@@ -36,21 +36,28 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     n = a.size
     if n == 0:
         raise ValueError("percentiles of an empty array")
-    ranks = []
-    for q in qs:
-        pos = float(q) * (n - 1) / 100.0
-        lo = min(int(pos), n - 1)
-        ranks.append((lo, min(lo + 1, n - 1), pos - lo))
+    last = n - 1
     if n <= 64:
         # a Python sort beats np.partition's call overhead on a few dozen values
         part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
         part = np.sort(a)
     else:
-        part = np.partition(a, sorted({r for lo, hi, _ in ranks for r in (lo, hi)}))
+        kth = set()
+        for q in qs:
+            lo = min(int(float(q) * last / 100.0), last)
+            kth.update((lo, min(lo + 1, last)))
+        part = np.partition(a, sorted(kth))
     out = []
-    for lo, hi, t in ranks:
-        x0, x1 = float(part[lo]), float(part[hi])
+    for q in qs:
+        pos = float(q) * last / 100.0
+        lo = min(int(pos), last)
+        t = pos - lo
+        x0 = float(part[lo])
+        if t == 0.0:
+            out.append(x0)
+            continue
+        x1 = float(part[min(lo + 1, last)])
         d = x1 - x0
         out.append(x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t)
     return np.array(out)
