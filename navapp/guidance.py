@@ -92,6 +92,10 @@ class GuidanceConfig:
         report_timeout_s: wait for the robot's acknowledgement of an NPOS.
         report_to_robot, report_to_scanner: switch each report on or off.
         depth_history: robot depth samples kept to find the depth at a frame's time.
+        scanner_clock_offset_s: seconds added to a frame's time (the scanner's clock) to
+            put it on navapp's clock, which stamps the robot's positions; positive when
+            the scanner's clock is behind. The robot's depth for a frame is looked up
+            at the corrected time.
     """
 
     needle_diameter_mm: float = 1.2
@@ -104,6 +108,21 @@ class GuidanceConfig:
     report_to_robot: bool = True
     report_to_scanner: bool = True
     depth_history: int = 512
+    scanner_clock_offset_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.needle_diameter_mm > 0.0 and math.isfinite(self.needle_diameter_mm)):
+            raise ValueError(
+                f"needle diameter must be a positive number of mm, got {self.needle_diameter_mm}"
+            )
+        if not math.isfinite(self.scanner_clock_offset_s):
+            raise ValueError(
+                f"scanner clock offset must be finite, got {self.scanner_clock_offset_s}"
+            )
+
+    def robot_time(self, frame_time_s: float | None) -> float | None:
+        """A frame's time (scanner clock, epoch s) on navapp's clock; None stays None."""
+        return None if frame_time_s is None else float(frame_time_s) + self.scanner_clock_offset_s
 
 
 @dataclass(frozen=True)
@@ -446,7 +465,7 @@ class LiveTracker:
         """Track ``frame``; None when no robot position is known or too little needle is out."""
         with self._lock:
             guide = self._guide
-            depth = self._depths.at(frame.time_s)
+            depth = self._depths.at(self.config.robot_time(frame.time_s))
         if guide is None or depth is None or depth < self.config.min_depth_mm:
             return None
         kinematics = Kinematics(

@@ -337,3 +337,28 @@ def test_scan_plane_along_an_oblique_plan_is_centred_on_its_middle():
     # both path ends lie on the plane
     for point in (plan.entry_lps, plan.target_lps):
         assert abs((point - plane.centre) @ plane.normal) < 1e-9
+
+
+def test_scanner_clock_offset_moves_the_depth_lookup(phantom):
+    """A frame stamped by a scanner clock 0.5 s behind navapp's is tracked at the robot's
+    depth 0.5 s later (10 mm/s insertion: 5 mm deeper)."""
+    d = np.array([0.13, 0.0, 0.99])
+    d /= np.linalg.norm(d)
+    entry = np.asarray(phantom.center_lps) - 25.0 * d
+    plane = scan_plane_along(entry, d, 60.0)
+    frame = Frame(reslice(phantom, plane), plane, 1, 101.0)
+    depths = {}
+    for offset in (0.0, 0.5):
+        tracker = LiveTracker(GuidanceConfig(scanner_clock_offset_s=offset))
+        for t in np.arange(100.0, 103.01, 0.25):
+            depth = 10.0 * (t - 100.0)
+            tracker.update_robot(_pose(entry + depth * d, d), depth, time_s=t)
+        depths[offset] = tracker.step(frame).depth_mm
+    assert depths[0.0] == pytest.approx(10.0)
+    assert depths[0.5] == pytest.approx(15.0)
+    assert GuidanceConfig(scanner_clock_offset_s=-0.25).robot_time(10.0) == pytest.approx(9.75)
+    assert GuidanceConfig().robot_time(None) is None
+    with pytest.raises(ValueError, match="needle diameter"):
+        GuidanceConfig(needle_diameter_mm=0.0)
+    with pytest.raises(ValueError, match="clock offset"):
+        GuidanceConfig(scanner_clock_offset_s=float("nan"))

@@ -97,8 +97,16 @@ def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot, mon
     w.links.scanner.start_sequence()
 
     navapp_sent_before = len(robot.received())
-    w.navigation_tab.tracking.toggle_button.click()
+    panel = w.navigation_tab.tracking
+    panel.needle_diameter.setValue(2.0)  # the simulated robot's needle overrides it
+    panel.clock_offset.setValue(0.0)  # simulators and window share this clock
+    panel.toggle_button.click()
     assert w.links.tracking.running
+    loop_config = w.links.tracking.worker.loop.config
+    assert loop_config.needle_diameter_mm == pytest.approx(needle.diameter_mm)
+    assert panel.needle_diameter.value() == pytest.approx(needle.diameter_mm, abs=0.01)
+    assert loop_config.scanner_clock_offset_s == 0.0
+    assert not panel.needle_diameter.isEnabled() and not panel.clock_offset.isEnabled()
     assert w.navigation_tab.tracking.toggle_button.text() == "Stop tracking"
     gui_thread = threading.current_thread()
     tracker_threads = [t for t in threading.enumerate() if t.name == "tracking"]

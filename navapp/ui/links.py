@@ -685,9 +685,11 @@ class TrackingController:
             simulators.scanner is not None
             and self.session.scanner_link.port == simulators.scanner.port
         )
-        diameter = 1.2
+        panel = self.window.navigation_tab.tracking
         if simulators.robot is not None and self.session.robot_link.port == simulators.robot.port:
-            diameter = simulators.robot.needle().diameter_mm
+            panel.needle_diameter.setValue(simulators.robot.needle().diameter_mm)
+        diameter = float(panel.needle_diameter.value())
+        offset_s = float(panel.clock_offset.value())
         # The simulated scanner's void extends past the tip by a known amount (its painter).
         tracker_config = (
             simulated_scanner_tracker_config(diameter) if simulated else TrackerConfig()
@@ -695,7 +697,7 @@ class TrackingController:
         loop = GuidanceLoop(
             robot.link,
             scanner.link,
-            GuidanceConfig(needle_diameter_mm=diameter),
+            GuidanceConfig(needle_diameter_mm=diameter, scanner_clock_offset_s=offset_s),
             tracker_config,
             target_lps=self.session.target_lps,
         )
@@ -708,7 +710,8 @@ class TrackingController:
         self.session.add_log(
             "app",
             "info",
-            "live tracking started"
+            f"live tracking started: needle {diameter:.2f} mm, scanner clock offset"
+            f" {offset_s:+.2f} s"
             + (" (simulated scanner: void-to-tip offset calibrated)" if simulated else ""),
         )
         self.window.tracking_changed()

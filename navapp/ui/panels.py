@@ -229,6 +229,27 @@ class TrackingPanel(QGroupBox):
         )
         self.follow_tip = QCheckBox("Slices follow the tracked tip")
         self.follow_tip.setChecked(True)
+        #: Read when tracking starts (fixed while it runs).
+        self.needle_diameter = QDoubleSpinBox()
+        self.needle_diameter.setRange(0.2, 5.0)
+        self.needle_diameter.setDecimals(2)
+        self.needle_diameter.setSingleStep(0.05)
+        self.needle_diameter.setSuffix(" mm")
+        self.needle_diameter.setValue(1.2)
+        self.needle_diameter.setToolTip(
+            "Outer diameter of the needle (18 G = 1.27 mm, 20 G = 0.91 mm); the simulated"
+            " robot's needle sets it when that robot is connected"
+        )
+        self.clock_offset = QDoubleSpinBox()
+        self.clock_offset.setRange(-10.0, 10.0)
+        self.clock_offset.setDecimals(2)
+        self.clock_offset.setSingleStep(0.05)
+        self.clock_offset.setSuffix(" s")
+        self.clock_offset.setToolTip(
+            "Added to each frame's time (the scanner's clock) to put it on this computer's"
+            " clock, which stamps the robot's positions; positive when the scanner's clock"
+            " is behind"
+        )
         self.counts_label = QLabel("-")
         self.tip_label = QLabel("-")
         self.distance_label = QLabel("-")
@@ -246,6 +267,8 @@ class TrackingPanel(QGroupBox):
         grid.addWidget(self.follow_tip, 1, 1)
         for row, (label, widget) in enumerate(
             (
+                ("Needle diameter", self.needle_diameter),
+                ("Scanner clock offset", self.clock_offset),
                 ("Frames", self.counts_label),
                 ("Tip (RAS mm)", self.tip_label),
                 ("Tip to target", self.distance_label),
@@ -256,7 +279,7 @@ class TrackingPanel(QGroupBox):
         ):
             grid.addWidget(QLabel(label), row, 0)
             grid.addWidget(widget, row, 1)
-        grid.addWidget(self.live_image, 7, 0, 1, 2)
+        grid.addWidget(self.live_image, 9, 0, 1, 2)
         self.toggle_button.clicked.connect(lambda: window.links.tracking.toggle())
         self.plane_button.clicked.connect(lambda: window.send_plane_along_needle())
 
@@ -281,6 +304,8 @@ class TrackingPanel(QGroupBox):
         running = controller.running
         self.toggle_button.setText("Stop tracking" if running else "Start tracking")
         self.state_label.setText("running" if running else "stopped")
+        self.needle_diameter.setEnabled(not running)
+        self.clock_offset.setEnabled(not running)
         counts = controller.counts
         self.counts_label.setText(
             " · ".join(f"{k} {counts.get(k, 0)}" for k in ("tracked", "predicted", "lost"))
