@@ -8,10 +8,11 @@ the uncertainty of the expected path does (a direction error moves the path by
 navapp does not crop a bounding rectangle (for a diagonal needle it is mostly
 tissue far from the path): it *straightens* the band. :class:`StraightBand` samples
 the frame on a grid of arc length ``s`` (rows) by lateral offset ``y`` (columns)
-along the expected curve with one bilinear ``cv2.remap``, so only the pixels near
-the path are ever read, every later stage works on a small array whose columns are
-the lateral direction (a valley detector is a column shift, band membership a
-comparison), and a curved band costs the same as a straight one.
+along the expected curve with one bilinear ``cv2.remap`` (a straight band, an affine
+image of the frame's grid, with one ``cv2.warpAffine`` and no per-sample maps), so
+only the pixels near the path are ever read, every later stage works on a small array
+whose columns are the lateral direction (a valley detector is a column shift, band
+membership a comparison), and a curved band costs about what a straight one does.
 """
 
 from __future__ import annotations
