@@ -339,3 +339,29 @@ def test_a_view_renders_the_same_in_a_window_it_does_not_own(released_scene):
     offscreen = scene.render_to_array("sagittal")
     assert is_red(hosted).any()  # the target marker is there
     assert image_difference(hosted, offscreen).mean_abs_difference < 0.5
+
+
+def test_translucent_3d_planes_let_the_background_through(released_scene):
+    scene = released_scene
+    scene.set_volume(scene_phantom())
+    scene.set_window_level(1000.0, 450.0)
+    view = scene.views["3d"]
+    for name in ("coronal", "sagittal"):
+        view.set_plane_visible(name, False)
+    view.reset_camera()
+    assert view.plane_opacity == 1.0
+    opaque = scene.render_to_array("3d").astype(float)
+    view.set_plane_opacity(0.3)
+    assert view.plane_opacity == pytest.approx(0.3)
+    translucent = scene.render_to_array("3d").astype(float)
+    background = opaque[0, 0]
+    # the axial plane's pixels (not the outline) blend 30 % plane, 70 % background
+    grey = (opaque.max(axis=2) - opaque.min(axis=2)) < 20
+    plane = grey & (np.abs(opaque - background).sum(axis=2) > 60)
+    assert plane.mean() > 0.02
+    ratio = np.abs(translucent[plane] - background).sum() / np.abs(opaque[plane] - background).sum()
+    assert ratio == pytest.approx(0.3, abs=0.1)
+    view.set_plane_opacity(0.0)
+    assert view.plane_opacity == pytest.approx(0.05)  # never invisible: hide them instead
+    with pytest.raises(ValueError, match="opacity"):
+        view.set_plane_opacity(float("nan"))

@@ -161,6 +161,19 @@ def test_slice_controls_and_wheel_move_the_slices(loaded, qtbot):
     np.testing.assert_allclose(lps_to_ras(w.session.slice_point_lps), point, atol=1.0)
 
 
+def test_3d_plane_opacity_control(loaded):
+    w = loaded
+    view = w.scene.views["3d"]
+    assert w.main_tab.plane_opacity.value() == 100 and view.plane_opacity == 1.0
+    opaque = w.panes["3d"].to_array().astype(int)
+    w.main_tab.plane_opacity.setValue(40)
+    assert view.plane_opacity == pytest.approx(0.4)
+    translucent = w.panes["3d"].to_array().astype(int)
+    # the planes let the background through: the view gets nearer its colour
+    background = opaque[0, 0]
+    assert np.abs(translucent - background).sum() < 0.9 * np.abs(opaque - background).sum()
+
+
 def QApplication_send(widget, event) -> None:
     QApplication.sendEvent(widget, event)
 

@@ -24,6 +24,7 @@ x = column from the left, y = row from the top, pixel centres at integers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -502,6 +503,18 @@ class View3D:
     def set_plane_visible(self, name: str, visible: bool) -> None:
         """Show or hide one of the textured planes ("axial", "coronal", "sagittal")."""
         self._planes[name][1].SetVisibility(bool(visible) and self._geometry is not None)
+
+    @property
+    def plane_opacity(self) -> float:
+        return float(self.image_property.GetOpacity())
+
+    def set_plane_opacity(self, opacity: float) -> None:
+        """Opacity in [0.05, 1] of the three textured planes (below 1 they let the needle,
+        the path and the live frame behind them show through)."""
+        opacity = float(opacity)
+        if not math.isfinite(opacity):
+            raise ValueError(f"plane opacity must be a number in [0, 1], got {opacity}")
+        self.image_property.SetOpacity(min(max(opacity, 0.05), 1.0))
 
     def set_camera_angles(self, azimuth_deg: float, elevation_deg: float) -> None:
         """Camera direction relative to looking at the patient from the front (anterior)."""

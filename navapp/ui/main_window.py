@@ -564,6 +564,11 @@ class MainWindow(QMainWindow):
         self.scene.views[name].image_prop.SetVisibility(visible and self.session.volume is not None)
         self.render_all()
 
+    def set_plane_opacity(self, opacity: float) -> None:
+        """Opacity in [0.05, 1] of the slice planes in the 3D view."""
+        self.scene.views["3d"].set_plane_opacity(opacity)
+        self.render_all()
+
     def set_object_visible(self, key: str, visible: bool) -> None:
         """Visibility toggle of a 3D object of the Main tab's list."""
         self._object_wanted[key] = bool(visible)

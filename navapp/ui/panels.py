@@ -108,8 +108,20 @@ class MainTab(QWidget):
             self.slice_axes[name] = axis
             check.toggled.connect(lambda on, n=name: window.set_slice_visible(n, on))
             axis.edited.connect(lambda value, n=name: self._slice_edited(n, value))
+        self.plane_opacity = QSpinBox()
+        self.plane_opacity.setRange(5, 100)
+        self.plane_opacity.setSingleStep(10)
+        self.plane_opacity.setSuffix(" %")
+        self.plane_opacity.setValue(100)
+        self.plane_opacity.setToolTip(
+            "Opacity of the slice planes in the 3D view: lower it to see the needle, the"
+            " path and the live frame behind them"
+        )
+        grid.addWidget(QLabel("3D planes"), 3, 0)
+        grid.addWidget(self.plane_opacity, 3, 1)
+        self.plane_opacity.valueChanged.connect(lambda v: window.set_plane_opacity(v / 100.0))
         self.reset_views_button = QPushButton("Reset views")
-        grid.addWidget(self.reset_views_button, 3, 0, 1, 2)
+        grid.addWidget(self.reset_views_button, 4, 0, 1, 2)
         layout.addWidget(slice_box)
 
         obj_box = QGroupBox("3D objects")
