@@ -365,3 +365,41 @@ def test_translucent_3d_planes_let_the_background_through(released_scene):
     assert view.plane_opacity == pytest.approx(0.05)  # never invisible: hide them instead
     with pytest.raises(ValueError, match="opacity"):
         view.set_plane_opacity(float("nan"))
+
+
+def is_dim_yellow(rgb) -> bool:
+    r, g, b = (int(v) for v in rgb)
+    return 90 <= r <= 170 and 70 <= g <= 150 and b < 60
+
+
+def dim_yellow_near(image: np.ndarray, x: float, y: float) -> bool:
+    """A dim yellow pixel within one pixel of display (x, y) (a 1-pixel line)."""
+    cx, cy = round(x), round(y)
+    return any(is_dim_yellow(image[cy + dy, cx + dx]) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+
+
+def test_the_path_off_the_slab_is_drawn_dim_projected_onto_the_plane(released_scene):
+    scene = released_scene
+    scene.set_volume(scene_phantom())
+    scene.set_window_level(1000.0, 450.0)
+    scene.set_plan(TARGET, ENTRY)
+    middle = (TARGET + ENTRY) / 2
+    # The sagittal plane 8 mm to the side of the whole path: only its projection shows.
+    for offset in (8.0, -6.0):  # the projection follows the plane when it moves
+        scene.set_slice_point(middle + np.array([offset, 0.0, 0.0]))
+        image = scene.render_to_array("sagittal")
+        x, y = scene.ras_to_display("sagittal", middle)
+        assert dim_yellow_near(image, x, y)
+        assert not is_red(image).any()  # the target marker stays clipped to the slab
+    # On the plane, the path is drawn bright over its projection.
+    scene.set_slice_point(middle)
+    image = scene.render_to_array("sagittal")
+    r, g, b = image[round(y), round(x)].astype(int)
+    assert r > 200 and g > 170 and b < 80
+    # Projections off: nothing of the path off the slab.
+    scene.set_slice_point(middle + np.array([8.0, 0.0, 0.0]))
+    scene.set_projections_visible(False)
+    image = scene.render_to_array("sagittal")
+    assert not dim_yellow_near(image, x, y)
+    assert all(not p.GetVisibility() for p in scene.trajectory.projected_props())
+    assert len(scene.trajectory.projected_props()) == 3  # one per slice view

@@ -174,6 +174,15 @@ def test_3d_plane_opacity_control(loaded):
     assert np.abs(translucent - background).sum() < 0.9 * np.abs(opaque - background).sum()
 
 
+def test_projection_checkbox_reaches_the_scene(loaded):
+    w = loaded
+    assert w.main_tab.projections.isChecked()
+    assert w.scene.trajectory.projection_visible and w.scene.needle.projection_visible
+    w.main_tab.projections.setChecked(False)
+    assert not w.scene.trajectory.projection_visible
+    assert not w.scene.needle.projection_visible
+
+
 def QApplication_send(widget, event) -> None:
     QApplication.sendEvent(widget, event)
 

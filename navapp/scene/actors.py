@@ -5,7 +5,9 @@ makes one prop with its own mapper per view it is attached to, so a view can be
 hosted in its own render window (own OpenGL context) without sharing GPU
 resources. Slice views draw an actor only where it lies within the view's slab
 around the plane (camera clipping), so a marker shows as a disc on the slice
-that passes through it.
+that passes through it. Lines (the planned path, needles) also draw a dim copy
+flattened onto the plane, so the whole path shows on every slice, bright where it
+crosses the slab.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 from vtkmodules.util.numpy_support import numpy_to_vtk
 from vtkmodules.vtkCommonCore import vtkPoints
 from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+from vtkmodules.vtkCommonMath import vtkMatrix4x4
 from vtkmodules.vtkCommonTransforms import vtkTransform
 from vtkmodules.vtkFiltersCore import vtkTubeFilter
 from vtkmodules.vtkFiltersGeneral import vtkTransformFilter
@@ -82,42 +85,95 @@ class SceneActor:
     in_slice_views = True
     #: In slice views, draw on the overlay layer (over the image and planned line).
     slice_overlay = False
+    #: Brightness of the projected copy's colour relative to the actor's.
+    PROJECTION_DIMMING = 0.5
 
     def __init__(self) -> None:
         self._attached: list[tuple[vtkRenderer, list[vtkProp]]] = []
+        self._projected: list[tuple[vtkRenderer, list[vtkProp]]] = []
         self._visible = False
+        self._projection_visible = True
 
     @property
     def visible(self) -> bool:
         return self._visible
+
+    @property
+    def projection_visible(self) -> bool:
+        return self._projection_visible
 
     def set_visible(self, visible: bool) -> None:
         self._visible = bool(visible)
         for _renderer, props in self._attached:
             for prop in props:
                 prop.SetVisibility(self._visible)
+        self._show_projections()
 
-    def attach(self, renderer: vtkRenderer, slice_view: bool) -> None:
-        """Add this actor's props for one view to ``renderer``."""
+    def set_projection_visible(self, visible: bool) -> None:
+        """Show or hide the dim copies projected onto the slice planes (when visible)."""
+        self._projection_visible = bool(visible)
+        self._show_projections()
+
+    def _show_projections(self) -> None:
+        shown = self._visible and self._projection_visible
+        for _renderer, props in self._projected:
+            for prop in props:
+                prop.SetVisibility(shown)
+
+    def attach(
+        self,
+        renderer: vtkRenderer,
+        slice_view: bool,
+        projection: vtkMatrix4x4 | None = None,
+        projection_renderer: vtkRenderer | None = None,
+    ) -> None:
+        """Add this actor's props for one view to ``renderer``.
+
+        In a slice view, actors that have a projected form (:meth:`_make_projected_props`)
+        also add it to ``projection_renderer`` (the view's image layer) with the view's
+        ``projection`` matrix as user matrix: a dim copy flattened onto the plane, so
+        the parts outside the slab still show where they run.
+        """
         props = self._make_props(slice_view)
         for prop in props:
             prop.SetVisibility(self._visible)
             renderer.AddViewProp(prop)
         self._attached.append((renderer, props))
+        if slice_view and projection is not None:
+            projected = self._make_projected_props()
+            target = projection_renderer if projection_renderer is not None else renderer
+            for prop in projected:
+                prop.SetUserMatrix(projection)
+                prop.SetVisibility(self._visible and self._projection_visible)
+                target.AddViewProp(prop)
+            if projected:
+                self._projected.append((target, projected))
 
     def detach_all(self) -> None:
         """Remove the props from every renderer they were added to."""
-        for renderer, props in self._attached:
+        for renderer, props in (*self._attached, *self._projected):
             for prop in props:
                 renderer.RemoveViewProp(prop)
         self._attached.clear()
+        self._projected.clear()
 
     def props(self) -> list[vtkProp]:
-        """All props made so far (for tests)."""
-        return [p for _r, props in self._attached for p in props]
+        """All props made so far, projected copies last (for tests)."""
+        return [p for _r, props in (*self._attached, *self._projected) for p in props]
+
+    def projected_props(self) -> list[vtkProp]:
+        """The projected copies made so far (for tests)."""
+        return [p for _r, props in self._projected for p in props]
 
     def _make_props(self, slice_view: bool) -> list[vtkProp]:
         raise NotImplementedError
+
+    def _make_projected_props(self) -> list[vtkProp]:
+        """Props drawn flattened onto a slice plane; none by default."""
+        return []
+
+    def _dim(self, color: Color) -> Color:
+        return tuple(self.PROJECTION_DIMMING * c for c in color)
 
     @staticmethod
     def _colored_actor(port, color: Color) -> vtkActor:
@@ -198,6 +254,9 @@ class TrajectoryLine(SceneActor):
     def _make_props(self, slice_view: bool) -> list[vtkProp]:
         return [self._line_actor(self._line.GetOutputPort(), self.color, self.width)]
 
+    def _make_projected_props(self) -> list[vtkProp]:
+        return [self._line_actor(self._line.GetOutputPort(), self._dim(self.color), 1.0)]
+
 
 class NeedleActor(SceneActor):
     """A needle: a straight or constant-radius curve from its entry, and its tip."""
@@ -277,6 +336,16 @@ class NeedleActor(SceneActor):
             shaft = self._surface_actor(self._tube.GetOutputPort(), self.color, False)
         tip = self._surface_actor(self._tip.GetOutputPort(), self.tip_color, slice_view)
         return [shaft, tip]
+
+    def _make_projected_props(self) -> list[vtkProp]:
+        mapper = vtkPolyDataMapper()
+        mapper.SetInputData(self._poly)
+        shaft = vtkActor()
+        shaft.SetMapper(mapper)
+        shaft.GetProperty().SetColor(*self._dim(self.color))
+        shaft.GetProperty().SetLineWidth(1.5)
+        shaft.GetProperty().LightingOff()
+        return [shaft]
 
 
 class FrameActor(SceneActor):

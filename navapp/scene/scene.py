@@ -133,7 +133,12 @@ class Scene:
                 actor.attach(view.renderer, slice_view=False)
             elif actor.in_slice_views:
                 layer = view.overlay if actor.slice_overlay else view.renderer
-                actor.attach(layer, slice_view=True)
+                actor.attach(
+                    layer,
+                    slice_view=True,
+                    projection=view.projection,
+                    projection_renderer=view.renderer,
+                )
         self._actors.append(actor)
         return actor
 
@@ -192,6 +197,12 @@ class Scene:
             prop = view.image_property
             prop.SetColorWindow(window)
             prop.SetColorLevel(level)
+
+    def set_projections_visible(self, visible: bool) -> None:
+        """Show or hide, in the slice views, the dim copies of the planned path and the
+        needles projected onto each plane (the parts outside the slab included)."""
+        for actor in self._actors:
+            actor.set_projection_visible(visible)
 
     def set_plan(self, target_ras=None, entry_ras=None) -> None:
         """Show the target and entry markers and, with both, the trajectory line."""

@@ -133,6 +133,9 @@ class SliceView:
     CAMERA_DISTANCE_MM = 1000.0
     #: The slice image sits this far behind the plane so props on the plane draw over it.
     IMAGE_OFFSET_MM = 0.05
+    #: Lines projected onto the plane (see :attr:`projection`) sit this far behind it:
+    #: in front of the image, behind whatever lies in the slab.
+    PROJECTION_OFFSET_MM = 0.02
 
     def __init__(
         self,
@@ -181,6 +184,9 @@ class SliceView:
         self._image.SetUserMatrix(vtkMatrix4x4())
         self._image.VisibilityOff()
         self.renderer.AddViewProp(self._image)
+        #: RAS -> RAS 4x4 flattening everything onto the plane (just behind it): the
+        #: user matrix of the actors' projected copies, kept up to date with the plane.
+        self.projection = vtkMatrix4x4()
 
         camera = self.renderer.GetActiveCamera()
         camera.ParallelProjectionOn()
@@ -376,7 +382,17 @@ class SliceView:
         behind[:3, 3] -= self.IMAGE_OFFSET_MM * self._axes[:, 2]
         self._image.GetUserMatrix().DeepCopy(behind.ravel().tolist())
         self._image.Modified()
+        self.projection.DeepCopy(self.projection_matrix().ravel().tolist())
         self._update_camera()
+
+    def projection_matrix(self) -> np.ndarray:
+        """4x4 RAS map onto the plane, moved ``PROJECTION_OFFSET_MM`` behind it:
+        ``x - ((x - p) . n) n - offset n`` for the slice point ``p`` and normal ``n``."""
+        n = self._axes[:, 2]
+        m = np.eye(4)
+        m[:3, :3] -= np.outer(n, n)
+        m[:3, 3] = (float(self._slice_point @ n) - self.PROJECTION_OFFSET_MM) * n
+        return m
 
     def _update_camera(self) -> None:
         camera = self.renderer.GetActiveCamera()

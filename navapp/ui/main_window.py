@@ -564,6 +564,12 @@ class MainWindow(QMainWindow):
         self.scene.views[name].image_prop.SetVisibility(visible and self.session.volume is not None)
         self.render_all()
 
+    def set_projections_visible(self, visible: bool) -> None:
+        """Path and needles projected (dimmed) onto the slice views, or only their
+        parts within each slice's slab."""
+        self.scene.set_projections_visible(visible)
+        self.render_all()
+
     def set_plane_opacity(self, opacity: float) -> None:
         """Opacity in [0.05, 1] of the slice planes in the 3D view."""
         self.scene.views["3d"].set_plane_opacity(opacity)

@@ -120,8 +120,16 @@ class MainTab(QWidget):
         grid.addWidget(QLabel("3D planes"), 3, 0)
         grid.addWidget(self.plane_opacity, 3, 1)
         self.plane_opacity.valueChanged.connect(lambda v: window.set_plane_opacity(v / 100.0))
+        self.projections = QCheckBox("Path and needles projected onto the slices")
+        self.projections.setChecked(True)
+        self.projections.setToolTip(
+            "Draw the planned path and the needles dimmed where they leave the slice (their"
+            " projection onto it); bright where they cross it"
+        )
+        self.projections.toggled.connect(window.set_projections_visible)
+        grid.addWidget(self.projections, 4, 0, 1, 2)
         self.reset_views_button = QPushButton("Reset views")
-        grid.addWidget(self.reset_views_button, 4, 0, 1, 2)
+        grid.addWidget(self.reset_views_button, 5, 0, 1, 2)
         layout.addWidget(slice_box)
 
         obj_box = QGroupBox("3D objects")
