@@ -7,6 +7,10 @@ compression and slip; the image often shows where the artifact ends. This module
 - evaluates the tip at a given arc length along a shape (:func:`tip_on_shape`),
 - measures where the artifact ends along the shape from the black-hat response
   (:func:`find_artifact_end`), with an uncertainty from the profile's slope,
+- measures where the void ends from the intensity along the needle
+  (:func:`find_void_end`), or from what darkened since an earlier frame as the
+  needle advanced (:func:`find_moving_end`, :func:`signal_loss`): static anatomy
+  (bright or dark structures beyond the tip, gaps along the shaft) cancels there,
 - fuses two Gaussian estimates of the tip's arc length and names the dominant
   evidence (:func:`fuse_tip`, :func:`tip_source_for_weight`).
 
@@ -16,22 +20,27 @@ a filtered state, so a single artifact gap or distractor cannot move the tip.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
-from navapp.tracking.stats import median_rows
+from navapp.tracking.stats import median_rows, percentiles
 
 __all__ = [
     "ArtifactEnd",
     "FusedTip",
+    "darkened_start",
     "find_artifact_end",
+    "find_moving_end",
     "find_void_end",
     "fuse_tip",
+    "profile_noise",
     "sample_along",
+    "signal_loss",
     "tip_on_shape",
     "tip_source_for_weight",
 ]
@@ -91,12 +100,15 @@ class ArtifactEnd:
     """Where the dark artifact ends along the shape.
 
     ``arc_mm``: arc length of the end (mm); ``sigma_mm``: its standard deviation;
-    ``contrast``: shaft response above the ROI background, in noise units.
+    ``contrast``: shaft response above the ROI background, in noise units;
+    ``moved``: the end is confirmed by the needle's motion (the stretch behind it
+    darkened since an earlier frame, :func:`find_moving_end`).
     """
 
     arc_mm: float
     sigma_mm: float
     contrast: float
+    moved: bool = False
 
 
 def find_artifact_end(
@@ -250,6 +262,112 @@ def find_void_end(
         slope = stepv[j] / max(inner_mm[1], step)
     sigma = max(sigma_floor_mm, noise / max(abs(slope), 1e-12))
     return ArtifactEnd(end, float(sigma), float(stepv[j] / noise))
+
+
+def profile_noise(values: np.ndarray) -> float:
+    """Noise sd of a profile (M,) (finite) from the MAD of its successive differences."""
+    d = np.diff(np.asarray(values, dtype=np.float64))
+    if len(d) == 0:
+        return 0.0
+    mad = float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
+    return 1.4826 * mad / math.sqrt(2.0)
+
+
+def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) -> np.ndarray:
+    """Fraction (M,) of ``past``'s signal that ``now`` lost, sample by sample (NaN kept).
+
+    ``now`` and ``past`` (M,) are the intensity along the needle in this frame and in
+    an earlier frame of the same plane. The anatomy is static, the needle is not:
+    the loss is about 0 everywhere except where the void grew since, where it is the
+    void's depth (most of the signal). Intensities below ``floor_fraction`` of the
+    tissue level (the 90th percentile of ``past``) count as that floor: inside a
+    void that was already there, or in dark tissue, a ratio would be noise.
+    """
+    past = np.asarray(past, dtype=np.float64)
+    ok = np.isfinite(past)
+    level = float(percentiles(past[ok], (90.0,))[0]) if ok.any() else 0.0
+    if level <= 0:
+        return np.full(past.shape, np.nan)
+    return (past - np.asarray(now, dtype=np.float64)) / np.maximum(past, floor_fraction * level)
+
+
+def darkened_start(
+    profile_s: np.ndarray, loss: np.ndarray, end_mm: float, min_loss: float
+) -> float:
+    """Where the darkened stretch that ends at ``end_mm`` starts (mm), or NaN.
+
+    ``loss`` (M,) is :func:`signal_loss` at arc lengths ``profile_s`` (M,) mm (evenly
+    spaced). From the last sample before ``end_mm`` back, the stretch holds the
+    samples that lost at least ``min_loss``; its start is the crossing of
+    ``min_loss`` linearly interpolated between the first sample that did not and
+    the next. NaN when the sample before ``end_mm`` is not darkened or the stretch
+    reaches the profile's start (or an unknown sample).
+    """
+    s = np.asarray(profile_s, dtype=np.float64)
+    loss = np.asarray(loss, dtype=np.float64)
+    j = int(np.searchsorted(s, end_mm)) - 1
+    if j < 1 or j >= len(s) or not loss[j] >= min_loss:
+        return float("nan")
+    dark = loss[: j + 1] >= min_loss  # NaN: not darkened
+    below = np.nonzero(~dark)[0]
+    if len(below) == 0:
+        return float("nan")
+    k = int(below[-1])  # the last sample not darkened; k + 1 .. j are
+    if not np.isfinite(loss[k]):
+        return float("nan")
+    frac = (min_loss - loss[k]) / max(loss[k + 1] - loss[k], 1e-12)
+    return float(s[k] + frac * (s[k + 1] - s[k]))
+
+
+def find_moving_end(
+    profile_s: np.ndarray,
+    loss: np.ndarray,
+    advance_mm: float,
+    expected_mm: float,
+    search_mm: float,
+    *,
+    inner_mm: tuple[float, float] = (0.5, 2.0),
+    min_step: float = 4.0,
+    length_tolerance_mm: float = 0.8,
+    sigma_floor_mm: float = 0.25,
+) -> ArtifactEnd | None:
+    """The void's end now: the far edge of the stretch that darkened since an earlier frame.
+
+    ``loss`` (M,) is :func:`signal_loss` along the needle at arc lengths
+    ``profile_s`` (M,) mm, between an earlier frame and this one, the robot having
+    advanced the needle by ``advance_mm`` in between. Static dark structures, gaps
+    along the shaft and bright tissue beyond the tip cancel in it. The edge is a step
+    down of the loss, found with :func:`find_void_end` on ``-loss`` (``inner_mm``
+    windows, ``min_step`` noise units, the noise from the loss profile itself), and
+    kept only if the darkened stretch behind it (losing at least half the edge's
+    step, :func:`darkened_start`) is as long as the advance, less
+    ``length_tolerance_mm`` (the robot's advance is noisy): an edge that stands
+    still while the needle advances, the start of a gap the tip has entered (where
+    the void fades), leaves a shorter stretch, shorter every frame. None when no
+    edge qualifies.
+    """
+    s = np.asarray(profile_s, dtype=np.float64)
+    gain = -np.asarray(loss, dtype=np.float64)
+    ok = np.isfinite(gain)
+    if np.count_nonzero(ok) < 8 or advance_mm <= inner_mm[1]:
+        return None
+    noise = max(profile_noise(gain[ok]), 1e-9)
+    end = find_void_end(
+        s,
+        gain,
+        expected_mm,
+        search_mm,
+        noise,
+        inner_mm=inner_mm,
+        min_step=min_step,
+        sigma_floor_mm=sigma_floor_mm,
+    )
+    if end is None:
+        return None
+    start = darkened_start(s, -gain, end.arc_mm, 0.5 * end.contrast * noise)
+    if not end.arc_mm - start >= advance_mm - length_tolerance_mm:  # NaN: no stretch
+        return None
+    return replace(end, moved=True)
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,11 @@ Per frame (:meth:`NeedleTracker.step`):
    there is no detection (all-black, all-white, needle-free frames);
 7. Mahalanobis gate, Kalman update of the shape; consistent rejections restart it;
 8. tip: the void's end along the model (a step in the intensity, nearest the
-   expected tip), confirmed over several frames and advancing with the insertion,
-   gated against the filter's ``b`` and fused with the robot's depth
-   (:mod:`navapp.tracking.tip`). The tip is reported in the image plane.
+   expected tip; until the first image end is confirmed, the far edge of what
+   darkened since an earlier frame as the needle advanced), confirmed over several
+   frames and advancing with the insertion, gated against the filter's ``b`` and
+   fused with the robot's depth (:mod:`navapp.tracking.tip`). The tip is reported
+   in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
@@ -33,8 +35,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from navapp.geometry import PlaneGeometry, normalize
@@ -57,7 +61,14 @@ from navapp.tracking.segmentation import (
     valley_darkness,
 )
 from navapp.tracking.stats import median_rows, percentile_columns, percentiles
-from navapp.tracking.tip import find_void_end, fuse_tip, tip_source_for_weight
+from navapp.tracking.tip import (
+    find_moving_end,
+    find_void_end,
+    fuse_tip,
+    profile_noise,
+    signal_loss,
+    tip_source_for_weight,
+)
 
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
@@ -95,6 +106,13 @@ class TrackerConfig:
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
         well before the image moves the tip), min_visibility (signal needed beside
         the needle for its end to be visible).
+    Moving end (until an image end is confirmed, see :meth:`NeedleTracker._artifact_end`):
+        moving_end (on), moving_end_min_mm (robot advance since the earlier frame
+        compared with), moving_end_history (tracked frames kept for that),
+        moving_end_inner_mm, moving_end_length_tolerance_mm (see
+        :func:`find_moving_end`); confirm_moved_end_after: agreeing, advancing
+        moving ends that confirm the image end (fewer than confirm_end_after: the
+        motion has already ruled out the structures that stand still).
     Band sampling: band_step_s_mm (row spacing along the needle of the detection
         band), tip_step_s_mm (row spacing of the short band read for the tip profile).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
@@ -150,9 +168,15 @@ class TrackerConfig:
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
+    confirm_moved_end_after: int = 3
     reinit_end_window: int = 12
     reinit_inflation: float = 4.0
     min_visibility: float = 0.05
+    moving_end: bool = True
+    moving_end_min_mm: float = 2.5
+    moving_end_history: int = 16
+    moving_end_inner_mm: tuple[float, float] = (0.5, 2.0)
+    moving_end_length_tolerance_mm: float = 0.8
     lost_after_missed: int = 40
 
 
@@ -212,6 +236,9 @@ class NeedleTracker:
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
         self._edge_columns_cache: dict[float, tuple] = {}
+        # (robot arc mm, pixels, prior) of the tracked frames since the last image end
+        # confirmation, for the moving end
+        self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
         offsets = np.asarray(self.config.null_offsets_mm, dtype=np.float64)
         self._quality_lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
@@ -309,8 +336,12 @@ class NeedleTracker:
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
-            end = self._artifact_end(detection, s_kin + f.x[_B])
+            end = self._artifact_end(detection, s_kin + f.x[_B], s_kin, prior)
             fused_arc, source = self._fuse_end(end, s_kin)
+            if self._end_confirmed:
+                self._tip_history.clear()
+            else:
+                self._tip_history.append((s_kin, detection.pixels, prior))
             self._missed = 0
             status = TrackStatus.TRACKED
         else:
@@ -713,15 +744,18 @@ class NeedleTracker:
         )
 
     # ------------------------------------------------------------------- tip
-    def _tip_profile(self, det: Detection, s_expected: float):
+    def _tip_profile(self, det: Detection, s_expected: float, past_pixels=None):
         """Intensity profile along the detection around ``s_expected``.
 
         Read from a short band around the expected tip along the same curve as the
         detection band, rows every ``tip_step_s_mm`` (the detection band's rows may
         be coarser: the shape varies slowly along the needle, its end does not).
-        Returns arc lengths (M,) mm and the intensity (M,) (mean of three samples
+        Returns arc lengths (M,) mm, the intensity (M,) (mean of three samples
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
-        signal (a void there could not be seen).
+        signal (a void there could not be seen), and, when ``past_pixels`` (an
+        earlier frame of the same plane) is given, the pair (now, past) (M,) of the
+        unmasked centreline intensity in this frame and in that one at the same
+        points (else None).
         """
         c = self.config
         band = det.band
@@ -734,7 +768,7 @@ class NeedleTracker:
         k1 = math.floor((hi - s0) / ds + 1e-9)
         s_start, s_stop = s0 + k0 * ds, s0 + k1 * ds
         if s_stop - s_start < 2 * ds:
-            return np.zeros(0), np.zeros(0)
+            return np.zeros(0), np.zeros(0), None
         # the rows and columns of a narrow band along the detection band's curve
         s = np.arange(s_start, s_stop + 0.5 * ds, ds)
         n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
@@ -757,28 +791,60 @@ class NeedleTracker:
         side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
         visibility = (side - floor) / max(top - floor, 1e-12)
+        now_past = None
+        if past_pixels is not None:
+            past = _centreline(past_pixels, band, centre_l, tang_l, y_det, step)
+            now_past = (centre.copy(), past)
         centre[~(visibility >= c.min_visibility)] = np.nan
-        return s, centre
+        return s, centre, now_past
 
-    def _artifact_end(self, det: Detection, s_expected: float):
-        """The void's end near ``s_expected`` along the detection; None if unseen."""
+    def _reference(self, s_kin: float, prior: PlanePrior):
+        """(robot arc mm, pixels) of the newest kept frame of this plane that the robot
+        has advanced past by ``moving_end_min_mm``, or None."""
         c = self.config
-        s, prof = self._tip_profile(det, s_expected)
+        for s_ref, pixels, p in reversed(self._tip_history):
+            if p is not prior:
+                return None
+            if s_kin - s_ref >= c.moving_end_min_mm:
+                return s_ref, pixels
+        return None
+
+    def _artifact_end(self, det: Detection, s_expected: float, s_kin: float, prior: PlanePrior):
+        """The void's end near ``s_expected`` along the detection; None if unseen.
+
+        Until an image end is confirmed the depth offset is unknown to a couple of
+        millimetres, and the step nearest the expectation may be a bright structure
+        or a dark structure's edge beyond the tip rather than the void's end. Then,
+        once the robot has advanced by ``moving_end_min_mm`` since a tracked frame
+        of this plane, only an end that the needle's motion confirms counts: the far
+        edge of what darkened since that frame (:func:`find_moving_end`, both frames
+        read along this frame's detection). After the confirmation the static end
+        nearest the filtered offset is used (:func:`find_void_end`), guarded by the
+        gate and the restart logic of :meth:`_fuse_end`.
+        """
+        c = self.config
+        ref = None
+        if c.moving_end and not self._end_confirmed:
+            ref = self._reference(s_kin, prior)
+        s, prof, now_past = self._tip_profile(det, s_expected, None if ref is None else ref[1])
         finite = np.isfinite(prof)
         if np.count_nonzero(finite) < 8:
             return None
-        # intensity noise: spread of successive differences along the needle
+        if now_past is not None:
+            return find_moving_end(
+                s,
+                signal_loss(*now_past),
+                s_kin - ref[0],
+                s_expected,
+                c.end_search_mm,
+                inner_mm=c.moving_end_inner_mm,
+                length_tolerance_mm=c.moving_end_length_tolerance_mm,
+                sigma_floor_mm=c.sigma_end_floor_mm,
+            )
         seen = prof[finite]
-        d = np.diff(seen)
-        noise = 1.4826 * float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
-        noise /= math.sqrt(2.0)
+        noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         return find_void_end(
-            s,
-            prof,
-            s_expected,
-            c.end_search_mm,
-            max(noise, 1e-6 * float(np.abs(seen).max())),
-            sigma_floor_mm=c.sigma_end_floor_mm,
+            s, prof, s_expected, c.end_search_mm, noise, sigma_floor_mm=c.sigma_end_floor_mm
         )
 
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
@@ -802,8 +868,14 @@ class NeedleTracker:
             self._end_pending = [
                 e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
             ]
-            self._end_pending.append((self._frames, z, end.arc_mm, s_kin))
-            group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
+            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved))
+            group = None
+            if end.moved and c.confirm_moved_end_after < c.confirm_end_after:
+                # ends the motion confirmed: no structure that stands still made them
+                moved = [e for e in self._end_pending if e[4]]
+                group = _agree_and_advance(moved, c.confirm_moved_end_after, c.end_confirm_mm)
+            if group is None:
+                group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
             if group is None or group[-1][0] != self._frames:
                 return kin_arc, TipSource.KINEMATICS
             z = float(np.median([e[1] for e in group]))
@@ -834,6 +906,36 @@ class NeedleTracker:
         return fused.arc_mm, fused.source
 
 
+def _centreline(
+    image: np.ndarray,
+    band: StraightBand,
+    centre_l: np.ndarray,
+    tang_l: np.ndarray,
+    y_det: np.ndarray,
+    step: float,
+) -> np.ndarray:
+    """``image``'s intensity (M,) along the detection, as :meth:`NeedleTracker._tip_profile`
+    reads the centreline: the mean of three bilinear samples ``step`` mm apart across it.
+
+    The detection lies ``y_det`` (M,) mm beside the band's curve, whose points and
+    tangents in the band's reference frame are ``centre_l``, ``tang_l`` (M, 2).
+    NaN outside the frame.
+    """
+    ref = band.reference
+    tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+    rot_t = np.array([[tx, ty], [-ty, tx]])
+    centre = centre_l @ rot_t + ref.point
+    tang = tang_l @ rot_t
+    lateral = y_det[:, None] + np.array([-step, 0.0, step])
+    sr, sc = band.geometry.pixel_spacing
+    cols = ((centre[:, 0:1] - lateral * tang[:, 1:2]) / sc).astype(np.float32)
+    rows = ((centre[:, 1:2] + lateral * tang[:, 0:1]) / sr).astype(np.float32)
+    v = cv2.remap(
+        image, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan
+    )
+    return ((v[:, 0] + v[:, 1] + v[:, 2]) / 3.0).astype(np.float64)
+
+
 def _plane_pose(shape: ArcShape, ref, s: float) -> tuple[float, float, float, float]:
     """Point (u, v) and unit tangent (du, dv) of ``shape`` at arc length ``s`` mm, plane mm.
 
@@ -859,11 +961,11 @@ def _plane_pose(shape: ArcShape, ref, s: float) -> tuple[float, float, float, fl
 def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
     """The ends that agree and advance with depth, or None.
 
-    ``ends`` are (frame, z, end arc, robot arc) tuples. Among them, the largest group
-    whose ``z`` (image minus robot arc length) agree within ``tolerance_mm`` must
-    hold ``count`` members and advance: the least-squares slope of its image ends
-    against the robot's arc length is at least 0.6 over at least 1 mm of insertion
-    (a real tip moves with the insertion, a dark structure's edge stays put).
+    ``ends`` are (frame, z, end arc, robot arc, ...) tuples. Among them, the largest
+    group whose ``z`` (image minus robot arc length) agree within ``tolerance_mm``
+    must hold ``count`` members and advance: the least-squares slope of its image
+    ends against the robot's arc length is at least 0.6 over at least 1 mm of
+    insertion (a real tip moves with the insertion, a dark structure's edge stays put).
     """
     if len(ends) < count:
         return None
