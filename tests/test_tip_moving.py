@@ -2,7 +2,8 @@
 
 Synthetic profiles along the needle (arc length mm, 0.352 mm steps like the tracker's
 tip profile) with static anatomy (a textured tissue level, a bright structure beyond
-the tip, a gap along the shaft) and a void that advances between two frames.
+the tip, a gap along the shaft) and a void that advances between two frames; then the
+tracker on a simulated insertion (every realism option on).
 """
 
 from __future__ import annotations
@@ -10,12 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from navapp.tracking import NeedleTracker
+from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tip import (
     darkened_start,
     find_moving_end,
     find_void_end,
     signal_loss,
 )
+from navapp.tracking.tracker import TrackerConfig
 
 STEP = 0.352
 
@@ -107,3 +111,23 @@ def test_no_motion_no_moving_end():
     assert find_moving_end(s, signal_loss(a, b), 3.0, 35.0, 8.0) is None
     # an advance no longer than the step windows cannot be measured
     assert find_moving_end(s, signal_loss(a, b), 1.5, 35.0, 8.0) is None
+
+
+def test_tracker_finds_the_depth_bias_past_a_bright_structure_beyond_the_tip():
+    # realistic simulation, seed 2: the robot reports the tip ~2 mm too deep and a bright
+    # structure lies ~2 mm beyond the real tip, so the step nearest the robot's depth is
+    # that structure's edge; the moving end confirms the real void's end within the
+    # first 15 frames, the static end alone does not within 40
+    sim = simulate_sequence(SimulationConfig.realistic(seed=2))
+    frames = list(zip(sim.frames, sim.truth.frames, strict=True))[:40]
+    rms = {}
+    for moving in (True, False):
+        tracker = NeedleTracker(sim.kinematics, TrackerConfig(moving_end=moving))
+        errors = []
+        for frame, truth in frames:
+            r = tracker.step(frame)
+            if truth.visible and r.tip_lps is not None and frame.instance >= 15:
+                errors.append(float(np.linalg.norm(r.tip_lps - truth.tip)))
+        rms[moving] = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms[True] < 1.0
+    assert rms[False] > 1.5
