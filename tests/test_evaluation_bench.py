@@ -1,4 +1,5 @@
-"""Smoke test of benchmarks/bench_tracking.py (keeps it from rotting; numbers are not checked)."""
+"""Smoke tests of benchmarks/bench_tracking.py and ab_tracker.py (keep them from rotting;
+numbers are not checked)."""
 
 import json
 import sys
@@ -36,3 +37,20 @@ def test_tracking_benchmark_runs_quickly_and_writes_its_json(tmp_path, capsys):
         for peer in ("opencv-houghlines-wholeframe", "skimage-hough-bounded"):
             assert entry[peer]["frames"] == 3
             assert entry[peer]["median_ms"] > 0
+
+
+def test_ab_tracker_times_two_trees_in_turn(capsys):
+    sys.path.insert(0, str(BENCH))
+    try:
+        import ab_tracker
+    finally:
+        sys.path.remove(str(BENCH))
+    repo = BENCH.parent
+    argv = [str(repo), str(repo), "--frames", "30", "--rounds", "1", "--reps", "1"]
+    assert ab_tracker.main(argv) == 0
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if line.startswith(("old:", "new:"))]
+    assert len(lines) == 2 and all(str(repo / "navapp") in line for line in lines)
+    assert "thesis-straight seed 0: old" in out
+    assert ab_tracker.main([str(repo / "assets"), "--rounds", "1"]) == 2
+    assert "is not a navapp source tree" in capsys.readouterr().err
