@@ -16,7 +16,6 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QCheckBox,
-    QDoubleSpinBox,
     QFormLayout,
     QGridLayout,
     QGroupBox,
@@ -37,7 +36,7 @@ from PySide6.QtWidgets import (
 
 from navapp.geometry import lps_to_ras
 from navapp.session import LinkState, volume_box_ras
-from navapp.ui.widgets import AxisControl, LinkBox, MatrixTable, PointEditor
+from navapp.ui.widgets import AxisControl, LinkBox, MatrixTable, PointEditor, number_box
 
 if TYPE_CHECKING:  # pragma: no cover
     from navapp.ui.main_window import MainWindow
@@ -108,14 +107,14 @@ class MainTab(QWidget):
             self.slice_axes[name] = axis
             check.toggled.connect(lambda on, n=name: window.set_slice_visible(n, on))
             axis.edited.connect(lambda value, n=name: self._slice_edited(n, value))
-        self.plane_opacity = QSpinBox()
-        self.plane_opacity.setRange(5, 100)
-        self.plane_opacity.setSingleStep(10)
-        self.plane_opacity.setSuffix(" %")
-        self.plane_opacity.setValue(100)
-        self.plane_opacity.setToolTip(
+        self.plane_opacity = number_box(
+            5,
+            100,
+            100,
+            10,
+            " %",
             "Opacity of the slice planes in the 3D view: lower it to see the needle, the"
-            " path and the live frame behind them"
+            " path and the live frame behind them",
         )
         grid.addWidget(QLabel("3D planes"), 3, 0)
         grid.addWidget(self.plane_opacity, 3, 1)
@@ -250,25 +249,26 @@ class TrackingPanel(QGroupBox):
         self.follow_tip = QCheckBox("Slices follow the tracked tip")
         self.follow_tip.setChecked(True)
         #: Read when tracking starts (fixed while it runs).
-        self.needle_diameter = QDoubleSpinBox()
-        self.needle_diameter.setRange(0.2, 5.0)
-        self.needle_diameter.setDecimals(2)
-        self.needle_diameter.setSingleStep(0.05)
-        self.needle_diameter.setSuffix(" mm")
-        self.needle_diameter.setValue(1.2)
-        self.needle_diameter.setToolTip(
+        self.needle_diameter = number_box(
+            0.2,
+            5.0,
+            1.2,
+            0.05,
+            " mm",
             "Outer diameter of the needle (18 G = 1.27 mm, 20 G = 0.91 mm); the simulated"
-            " robot's needle sets it when that robot is connected"
+            " robot's needle sets it when that robot is connected",
+            decimals=2,
         )
-        self.clock_offset = QDoubleSpinBox()
-        self.clock_offset.setRange(-10.0, 10.0)
-        self.clock_offset.setDecimals(2)
-        self.clock_offset.setSingleStep(0.05)
-        self.clock_offset.setSuffix(" s")
-        self.clock_offset.setToolTip(
+        self.clock_offset = number_box(
+            -10.0,
+            10.0,
+            0.0,
+            0.05,
+            " s",
             "Added to each frame's time (the scanner's clock) to put it on this computer's"
             " clock, which stamps the robot's positions; positive when the scanner's clock"
-            " is behind"
+            " is behind",
+            decimals=2,
         )
         self.counts_label = QLabel("-")
         self.tip_label = QLabel("-")
@@ -725,11 +725,7 @@ class SimulatedTab(QWidget):
         self.show_robot = QCheckBox("Show robot in 3D")
         self.show_robot.setChecked(True)
         vf.addRow(self.show_robot)
-        self.needle_curvature = QDoubleSpinBox()
-        self.needle_curvature.setRange(0.0, 0.02)
-        self.needle_curvature.setDecimals(4)
-        self.needle_curvature.setSingleStep(0.001)
-        self.needle_curvature.setSuffix(" 1/mm")
+        self.needle_curvature = number_box(0.0, 0.02, 0.0, 0.001, " 1/mm", decimals=4)
         vf.addRow("Needle curvature", self.needle_curvature)
         layout.addWidget(view_box)
         layout.addStretch(1)

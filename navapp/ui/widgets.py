@@ -21,9 +21,33 @@ from PySide6.QtWidgets import (
 
 from navapp.session import LinkState, LinkStatus
 
-__all__ = ["AxisControl", "LinkBox", "MatrixTable", "PointEditor", "link_colour"]
+__all__ = ["AxisControl", "LinkBox", "MatrixTable", "PointEditor", "link_colour", "number_box"]
 
 _STEPS_PER_MM = 10  # sliders move in 0.1 mm steps
+
+
+def number_box(
+    low: float,
+    high: float,
+    value: float,
+    step: float,
+    suffix: str,
+    tooltip: str = "",
+    decimals: int | None = None,
+) -> QSpinBox | QDoubleSpinBox:
+    """A spin box for one setting: a QSpinBox when ``decimals`` is None, else a
+    QDoubleSpinBox with that many decimals; range, start value, step, unit suffix
+    (with its leading space) and tool tip set."""
+    box = QSpinBox() if decimals is None else QDoubleSpinBox()
+    if decimals is not None:
+        box.setDecimals(decimals)
+    box.setRange(low, high)
+    box.setSingleStep(step)
+    box.setSuffix(suffix)
+    box.setValue(value)
+    if tooltip:
+        box.setToolTip(tooltip)
+    return box
 
 
 class AxisControl(QWidget):
