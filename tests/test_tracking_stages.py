@@ -298,3 +298,15 @@ def test_coordinates_local_inverts_points_plus_normal_offsets(kappa):
     q = shape.points_local(s) + lateral[:, None] * np.column_stack([-t[:, 1], t[:, 0]])
     s_back, lat_back = shape.coordinates_local(q)
     assert np.allclose(s_back, s, atol=1e-9) and np.allclose(lat_back, lateral, atol=1e-9)
+
+
+@pytest.mark.parametrize("kappa", [0.0, 1.0 / 90.0, -1.0 / 400.0])
+def test_pose_plane_is_points_and_tangents_plane_at_one_arc_length(kappa):
+    from navapp.tracking.curve import Reference
+
+    ref = Reference(np.array([12.0, -3.0]), np.array([0.6, 0.8]))
+    shape = ArcShape(0.7, math.radians(6.0), kappa)
+    for s in (-2.0, 0.0, 17.3, 64.0):
+        u, v, du, dv = shape.pose_plane(ref, s)
+        np.testing.assert_allclose([u, v], shape.points_plane(ref, [s])[0], atol=1e-12)
+        np.testing.assert_allclose([du, dv], shape.tangents_plane(ref, [s])[0], atol=1e-12)

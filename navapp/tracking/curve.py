@@ -181,6 +181,27 @@ class ArcShape:
         """Points (N, 2) plane mm at arc lengths ``s``."""
         return ref.to_plane(self.points_local(s))
 
+    def pose_plane(self, ref: Reference, s: float) -> tuple[float, float, float, float]:
+        """Point (u, v) plane mm and unit tangent (du, dv) at arc length ``s`` mm.
+
+        Scalar arithmetic for one point (the formulas of :meth:`points_plane` and
+        :meth:`tangents_plane`, without their array set-up).
+        """
+        e, phi, k = self.e, self.phi, self.kappa
+        c, sn = math.cos(phi), math.sin(phi)
+        if k == 0.0:
+            x, y = s * c, e + s * sn
+            lx, ly = c, sn
+        else:
+            a = math.sin(k * s) / k
+            h = math.sin(0.5 * k * s)
+            b = 2.0 * h * h / k
+            x, y = a * c - b * sn, e + a * sn + b * c
+            lx, ly = math.cos(phi + k * s), math.sin(phi + k * s)
+        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+        px, py = float(ref.point[0]), float(ref.point[1])
+        return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
+
     def tangents_plane(self, ref: Reference, s) -> np.ndarray:
         """Unit tangents (N, 2) in plane mm axes at arc lengths ``s``."""
         tl = self.tangents_local(s)

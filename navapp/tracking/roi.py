@@ -128,7 +128,7 @@ class StraightBand:
     def _pixel_affine(self) -> np.ndarray:
         """(2, 3) frame pixel (column, row) of strip (column, row) indices, straight bands."""
         sr, sc = self.geometry.pixel_spacing
-        u0, v0, tu, tv = _line_pose(self.shape, self.reference, float(self.s[0]))
+        u0, v0, tu, tv = self.shape.pose_plane(self.reference, float(self.s[0]))
         dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
         return np.array(
             [
@@ -217,17 +217,6 @@ class StraightBand:
             return line_lateral_offset(self.shape, other, self.s)
         centre, tang = self.centre_local
         return lateral_offset(centre, tang, other, self.s)
-
-
-def _line_pose(line: ArcShape, ref: Reference, s: float) -> tuple[float, float, float, float]:
-    """Point (u, v) plane mm and unit tangent (du, dv) of the straight ``line`` at arc
-    length ``s`` mm, in scalars (the formulas of :meth:`ArcShape.points_plane`)."""
-    cp, sp = math.cos(line.phi), math.sin(line.phi)
-    rx, ry = float(ref.tangent[0]), float(ref.tangent[1])
-    x, lat = s * cp, line.e + s * sp
-    u = float(ref.point[0]) + x * rx - lat * ry
-    v = float(ref.point[1]) + x * ry + lat * rx
-    return u, v, cp * rx - sp * ry, cp * ry + sp * rx
 
 
 def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.ndarray:
@@ -350,7 +339,7 @@ def straighten_band(
         # a straight band is a parallelogram: its four corners bound it
         all_inside = True
         for s_row in (float(s[0]), float(s[-1])):
-            u, v, tu, tv = _line_pose(shape, reference, s_row)
+            u, v, tu, tv = shape.pose_plane(reference, s_row)
             for y_end in (y0, y1):
                 col, row = (u - y_end * tv) / sc, (v + y_end * tu) / sr
                 all_inside &= 0 <= col <= last_c and 0 <= row <= last_r

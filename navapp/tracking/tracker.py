@@ -362,9 +362,9 @@ class NeedleTracker:
         geometry = prior.geometry
         sr, sc = geometry.pixel_spacing
         if detection is not None:
-            du, dv, _, _ = _plane_pose(detection.shape, prior.reference, fused_arc)
+            du, dv, _, _ = detection.shape.pose_plane(prior.reference, fused_arc)
             detection_tip_px = np.array([du / sc, dv / sr])
-        tip_u, tip_v, tan_u, tan_v = _plane_pose(shape, prior.reference, fused_arc)
+        tip_u, tip_v, tan_u, tan_v = shape.pose_plane(prior.reference, fused_arc)
         tip_px = np.array([tip_u / sc, tip_v / sr])
         lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
             tip_px[0], tip_px[1], margin=-20.0
@@ -1035,28 +1035,6 @@ def _centreline(
         image, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan
     )
     return ((v[:, 0] + v[:, 1] + v[:, 2]) / 3.0).astype(np.float64)
-
-
-def _plane_pose(shape: ArcShape, ref, s: float) -> tuple[float, float, float, float]:
-    """Point (u, v) and unit tangent (du, dv) of ``shape`` at arc length ``s`` mm, plane mm.
-
-    Scalar arithmetic for the one tip per frame (same formulas as
-    :meth:`ArcShape.points_plane` and :meth:`ArcShape.tangents_plane`).
-    """
-    e, phi, k = shape.e, shape.phi, shape.kappa
-    c, sn = math.cos(phi), math.sin(phi)
-    if k == 0.0:
-        x, y = s * c, e + s * sn
-        lx, ly = c, sn
-    else:
-        a = math.sin(k * s) / k
-        h = math.sin(0.5 * k * s)
-        b = 2.0 * h * h / k
-        x, y = a * c - b * sn, e + a * sn + b * c
-        lx, ly = math.cos(phi + k * s), math.sin(phi + k * s)
-    tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
-    px, py = float(ref.point[0]), float(ref.point[1])
-    return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
 
 
 def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
