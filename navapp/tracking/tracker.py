@@ -16,7 +16,9 @@ Per frame (:meth:`NeedleTracker.step`):
    surroundings (:mod:`navapp.tracking.segmentation`);
 5. bounded Hough on the band's segmented pixels (lines: ``(rho, theta)``; arcs:
    ``(e, phi, kappa)``), a weighted least-squares refit, then a refit on the void's
-   edge midpoints row by row (unbiased when the tissue differs on the two sides);
+   edge midpoints row by row (unbiased when the tissue differs on the two sides;
+   straight needles skip the rows whose void is wider or narrower than the rows'
+   median: a dark structure merged into one edge shifts their midpoint);
 6. quality: the refit's response must stand out from parallel lines 3-6 mm beside
    it (a local null distribution) over enough of the expected length, otherwise
    there is no detection (all-black, all-white, needle-free frames);
@@ -25,8 +27,11 @@ Per frame (:meth:`NeedleTracker.step`):
    expected tip; until the first image end is confirmed, the far edge of what
    darkened since an earlier frame as the needle advanced), confirmed over several
    frames and advancing with the insertion, gated against the filter's ``b`` and
-   fused with the robot's depth (:mod:`navapp.tracking.tip`). The tip is reported
-   in the image plane.
+   fused with the robot's depth (:mod:`navapp.tracking.tip`); after the confirmation
+   an end that stops advancing while the robot advances (the tip in a gap of the
+   artifact, a structure that stands still) is not used, and one far from the
+   expectation yields to the moving end when the motion shows another. The tip is
+   reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
@@ -114,6 +119,17 @@ class TrackerConfig:
         :func:`find_moving_end`); confirm_moved_end_after: agreeing, advancing
         moving ends that confirm the image end (fewer than confirm_end_after: the
         motion has already ruled out the structures that stand still).
+    Robust tip and edges (against structures that stand still, see the tracker's
+    module docstring): edge_width_tolerance (straight needles: rows of the edge refit
+    whose void width differs from the rows' median width by more than this fraction
+    of it are skipped: a dark structure merged into one edge, or dark tissue on one
+    side, shifts their midpoint; an arc's three parameters on a short shaft need every
+    row, so curved needles keep them all), end_min_advance and end_advance_window_mm
+    (after the confirmation a static end that advanced by less than end_min_advance
+    of the robot's advance over end_advance_window_mm is not used, see
+    :meth:`NeedleTracker._stands_still`), end_validate_mm (after the confirmation a
+    static end further than this from the expected tip is checked against the moving
+    end, see :meth:`NeedleTracker._artifact_end`); 0 turns each off.
     Band sampling: band_step_s_mm (row spacing along the needle of the detection
         band), tip_step_s_mm (row spacing of the short band read for the tip profile).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
@@ -166,6 +182,10 @@ class TrackerConfig:
     edge_refine: bool = True
     edge_search_mm: float = 5.0
     edge_min_contrast: float = 0.1
+    edge_width_tolerance: float = 0.15
+    end_min_advance: float = 0.5
+    end_advance_window_mm: float = 2.5
+    end_validate_mm: float = 0.75
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
@@ -237,9 +257,11 @@ class NeedleTracker:
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
         self._edge_columns_cache: dict[float, tuple] = {}
-        # (robot arc mm, pixels, prior) of the tracked frames since the last image end
-        # confirmation, for the moving end
+        # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
+        # (before the image end's confirmation; after it, to check doubtful ends)
         self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
+        # (robot arc mm, image end arc mm) of the static ends seen since the confirmation
+        self._static_ends: deque = deque(maxlen=self.config.moving_end_history)
         offsets = np.asarray(self.config.null_offsets_mm, dtype=np.float64)
         self._quality_lateral = np.concatenate([[-0.6, 0.0, 0.6], offsets, -offsets])
         # the same offsets as columns of an equally spaced grid (first, step, count,
@@ -347,8 +369,10 @@ class NeedleTracker:
         detection_tip_px = None
         if accepted:
             end = self._artifact_end(detection, s_kin + f.x[_B], s_kin, prior)
+            if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
+                end = None
             fused_arc, source = self._fuse_end(end, s_kin)
-            if self._end_confirmed:
+            if self._end_confirmed and self.config.end_validate_mm <= 0:
                 self._tip_history.clear()
             else:
                 self._tip_history.append((s_kin, detection.pixels, prior))
@@ -440,6 +464,7 @@ class NeedleTracker:
         self._rejected.clear()
         self._end_confirmed = False
         self._end_pending.clear()
+        self._static_ends.clear()
         return True
 
     def _depth_for(self, instance: int) -> float:
@@ -601,6 +626,9 @@ class NeedleTracker:
         width = cuts[1] - cuts[0]
         centre_off = 0.5 * (cuts[0] + cuts[1])
         good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
+        if c.edge_width_tolerance > 0 and not self.curved and good.sum() >= 8:
+            w_typ = float(percentiles(width[good], (50.0,))[0])
+            good &= np.abs(width - w_typ) <= c.edge_width_tolerance * w_typ
         if good.sum() < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
@@ -870,7 +898,12 @@ class NeedleTracker:
         edge of what darkened since that frame (:func:`find_moving_end`, both frames
         read along this frame's detection). After the confirmation the static end
         nearest the filtered offset is used (:func:`find_void_end`), guarded by the
-        gate and the restart logic of :meth:`_fuse_end`.
+        gate and the restart logic of :meth:`_fuse_end`; a static end further than
+        ``end_validate_mm`` from ``s_expected`` is checked against the moving end
+        (when a frame to compare with is kept): if the motion shows an end more than
+        ``end_validate_mm`` away from it, the moving end is returned instead (the
+        static step was a structure that stands still, e.g. a bright one beyond the
+        tip the void has reached).
         """
         c = self.config
         ref = None
@@ -893,9 +926,58 @@ class NeedleTracker:
             )
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
-        return find_void_end(
+        end = find_void_end(
             s, prof, s_expected, c.end_search_mm, noise, sigma_floor_mm=c.sigma_end_floor_mm
         )
+        if (
+            end is not None
+            and c.end_validate_mm > 0
+            and abs(end.arc_mm - s_expected) > c.end_validate_mm
+        ):
+            # a doubtful association (rare): let the needle's motion arbitrate
+            ref = self._reference(s_kin, prior)
+            if ref is not None:
+                s2, _, now_past = self._tip_profile(det, s_expected, ref[1])
+                moved = None
+                if now_past is not None and len(s2) >= 8:
+                    moved = find_moving_end(
+                        s2,
+                        signal_loss(*now_past),
+                        s_kin - ref[0],
+                        s_expected,
+                        c.end_search_mm,
+                        inner_mm=c.moving_end_inner_mm,
+                        length_tolerance_mm=c.moving_end_length_tolerance_mm,
+                        sigma_floor_mm=c.sigma_end_floor_mm,
+                    )
+                if moved is None or abs(moved.arc_mm - end.arc_mm) <= c.end_validate_mm:
+                    return end
+                return moved
+        return end
+
+    def _stands_still(self, end, s_kin: float) -> bool:
+        """Whether the image end ``end`` failed to advance with the insertion.
+
+        Once the end is confirmed the nearest static step is used; when the tip
+        enters a gap of the artifact (the void ends at the gap's start) or passes a
+        bright structure, that step stays put while the robot advances, and fusing
+        it would drag the depth offset back frame by frame. Against the newest end
+        seen since the confirmation at least ``end_advance_window_mm`` of robot arc
+        ago, the end must have advanced by ``end_min_advance`` (a fraction) of the
+        robot's advance. ``s_kin``: the robot's tip arc length (mm). ``end`` is
+        recorded for the later frames either way.
+        """
+        c = self.config
+        history = self._static_ends
+        still = False
+        if c.end_min_advance > 0:
+            for s_old, e_old in reversed(history):
+                advance = s_kin - s_old
+                if advance >= c.end_advance_window_mm:
+                    still = end.arc_mm - e_old < c.end_min_advance * advance
+                    break
+        history.append((s_kin, end.arc_mm))
+        return still
 
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
         """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
@@ -930,6 +1012,7 @@ class NeedleTracker:
                 return kin_arc, TipSource.KINEMATICS
             z = float(np.median([e[1] for e in group]))
             self._end_confirmed = True
+            self._static_ends.clear()
         r_b = img_var + c.depth_noise_mm**2
         gate = f.gated_update_component(_B, z, r_b, CHI2_999[1])
         if not gate.accepted:
