@@ -18,7 +18,8 @@ Per frame (:meth:`NeedleTracker.step`):
    ``(e, phi, kappa)``), a weighted least-squares refit, then a refit on the void's
    edge midpoints row by row (unbiased when the tissue differs on the two sides;
    straight needles skip the rows whose void is wider or narrower than the rows'
-   median: a dark structure merged into one edge shifts their midpoint);
+   median, a dark structure merged into one edge shifts their midpoint, then refit
+   once without the rows far from the line);
 6. quality: the refit's response must stand out from parallel lines 3-6 mm beside
    it (a local null distribution) over enough of the expected length, otherwise
    there is no detection (all-black, all-white, needle-free frames);
@@ -124,7 +125,9 @@ class TrackerConfig:
     whose void width differs from the rows' median width by more than this fraction
     of it are skipped: a dark structure merged into one edge, or dark tissue on one
     side, shifts their midpoint; an arc's three parameters on a short shaft need every
-    row, so curved needles keep them all), end_min_advance and end_advance_window_mm
+    row, so curved needles keep them all), edge_outlier_sigmas (straight needles: the
+    edge refit is repeated once without the rows further from it than this many
+    robust sigmas, at least 0.3 mm), end_min_advance and end_advance_window_mm
     (after the confirmation a static end that advanced by less than end_min_advance
     of the robot's advance over end_advance_window_mm is not used, see
     :meth:`NeedleTracker._stands_still`), end_validate_mm (after the confirmation a
@@ -186,6 +189,7 @@ class TrackerConfig:
     end_min_advance: float = 0.5
     end_advance_window_mm: float = 2.5
     end_validate_mm: float = 0.75
+    edge_outlier_sigmas: float = 2.5
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
@@ -573,8 +577,12 @@ class NeedleTracker:
         sides differs; the void's edges do not: in each band row the profile across
         the fit is cut at half-way between the void's floor and each side's tissue
         level, and the midpoint of the two cuts is the centre. Rows without a clear
-        void on both sides are skipped. ``y_fit`` (R,): the fit's lateral offset in every
-        band row. Returns None when too few rows qualify.
+        void on both sides are skipped, and for a straight needle those whose void is
+        wider or narrower than the rows' median by ``edge_width_tolerance`` of it (a
+        dark structure merged into one edge, dark tissue on one side), then, once,
+        those further from the refit than ``edge_outlier_sigmas`` robust sigmas.
+        ``y_fit`` (R,): the fit's lateral offset in every band row. Returns None when
+        too few rows qualify.
         """
         c = self.config
         step = band.step_y
@@ -634,7 +642,7 @@ class NeedleTracker:
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
         local = band.to_local(rows_idx[good], cols)
         weights = np.ones(int(good.sum()))
-        return fit_arc(
+        refit = fit_arc(
             local,
             weights,
             fit.shape,
@@ -643,6 +651,26 @@ class NeedleTracker:
             correlation_mm=c.correlation_mm,
             iterations=2,
         )
+        if refit is None or c.edge_outlier_sigmas <= 0 or self.curved:
+            return refit
+        # a stretch of midpoints beside the line (a structure that mimics the void,
+        # e.g. in a gap of the artifact): refit once without the rows further than
+        # edge_outlier_sigmas robust sigmas (at least 0.3 mm) from it
+        r = np.abs(refit.lateral)
+        sig = 1.4826 * float(percentiles(r, (50.0,))[0])
+        keep = r <= max(c.edge_outlier_sigmas * sig, 0.3)
+        if keep.all() or keep.sum() < 8:
+            return refit
+        again = fit_arc(
+            local[keep],
+            weights[keep],
+            refit.shape,
+            band_mm=c.fit_band_mm,
+            fit_kappa=self.curved,
+            correlation_mm=c.correlation_mm,
+            iterations=2,
+        )
+        return refit if again is None else again
 
     def _edge_columns(self, step: float) -> tuple[np.ndarray, slice, slice, slice]:
         """The edge profile's offsets (K,) mm for a column ``step`` (mm) and its column
@@ -931,6 +959,7 @@ class NeedleTracker:
         )
         if (
             end is not None
+            and c.moving_end
             and c.end_validate_mm > 0
             and abs(end.arc_mm - s_expected) > c.end_validate_mm
         ):
