@@ -942,16 +942,7 @@ class NeedleTracker:
         if np.count_nonzero(finite) < 8:
             return None
         if now_past is not None:
-            return find_moving_end(
-                s,
-                signal_loss(*now_past),
-                s_kin - ref[0],
-                s_expected,
-                c.end_search_mm,
-                inner_mm=c.moving_end_inner_mm,
-                length_tolerance_mm=c.moving_end_length_tolerance_mm,
-                sigma_floor_mm=c.sigma_end_floor_mm,
-            )
+            return self._moving_end(s, now_past, s_kin - ref[0], s_expected)
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
@@ -969,20 +960,26 @@ class NeedleTracker:
                 s2, _, now_past = self._tip_profile(det, s_expected, ref[1])
                 moved = None
                 if now_past is not None and len(s2) >= 8:
-                    moved = find_moving_end(
-                        s2,
-                        signal_loss(*now_past),
-                        s_kin - ref[0],
-                        s_expected,
-                        c.end_search_mm,
-                        inner_mm=c.moving_end_inner_mm,
-                        length_tolerance_mm=c.moving_end_length_tolerance_mm,
-                        sigma_floor_mm=c.sigma_end_floor_mm,
-                    )
+                    moved = self._moving_end(s2, now_past, s_kin - ref[0], s_expected)
                 if moved is None or abs(moved.arc_mm - end.arc_mm) <= c.end_validate_mm:
                     return end
                 return moved
         return end
+
+    def _moving_end(self, s: np.ndarray, now_past, advance_mm: float, s_expected: float):
+        """:func:`find_moving_end` on the (now, past) centreline pair of :meth:`_tip_profile`
+        at arc lengths ``s`` (M,) mm, the robot having advanced ``advance_mm`` since."""
+        c = self.config
+        return find_moving_end(
+            s,
+            signal_loss(*now_past),
+            advance_mm,
+            s_expected,
+            c.end_search_mm,
+            inner_mm=c.moving_end_inner_mm,
+            length_tolerance_mm=c.moving_end_length_tolerance_mm,
+            sigma_floor_mm=c.sigma_end_floor_mm,
+        )
 
     def _stands_still(self, end, s_kin: float) -> bool:
         """Whether the image end ``end`` failed to advance with the insertion.
