@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from navapp.commands.tracking import add_tip_offset_arguments, tracker_config_from_args
 from navapp.errors import InputError
 
 __all__ = ["register", "run_track"]
@@ -26,6 +27,7 @@ def register(subparsers) -> None:
         "--out", required=True, metavar="CSV", help="results file to write (results.csv)"
     )
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    add_tip_offset_arguments(p)
     p.set_defaults(func=run_track)
 
 
@@ -36,8 +38,9 @@ def run_track(args) -> int:
     out = Path(args.out)
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; --out names the results.csv file to write")
+    config = tracker_config_from_args(args)
     sequence = TrackingSequence.open(args.sequence)
-    results = track_sequence(sequence)
+    results = track_sequence(sequence, config)
     write_results(out, [r.to_row() for r in results])
     if not args.quiet:
         counts: dict[str, int] = {}
@@ -46,9 +49,10 @@ def run_track(args) -> int:
         times = sorted(r.time_ms for r in results)
         median = times[len(times) // 2] if times else 0.0
         summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        offset = "" if config is None else f"; void-tip offset {config.void_tip_offset_mm:+.3f} mm"
         print(
             f"tracked {len(results)} frames of {sequence.folder} ({summary}); "
-            f"median {median:.2f} ms per frame; wrote {out}",
+            f"median {median:.2f} ms per frame{offset}; wrote {out}",
             file=sys.stdout,
         )
     return 0

@@ -1,4 +1,10 @@
-"""``navapp simulate`` and ``navapp evaluate``: simulated insertions and their scoring."""
+"""``navapp simulate``, ``navapp evaluate`` and ``navapp calibrate``: simulated insertions,
+their scoring, and the void-tip calibration on phantom runs.
+
+:func:`add_tip_offset_arguments` and :func:`tracker_config_from_args` give every command
+that runs the tracker (``track``, ``evaluate``) the same ``--tip-offset MM`` and
+``--calibration FILE`` options.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +14,48 @@ from pathlib import Path
 
 from navapp.errors import InputError
 
-__all__ = ["register"]
+__all__ = ["add_tip_offset_arguments", "register", "tracker_config_from_args"]
 
 
 def register(subparsers) -> None:
     _register_simulate(subparsers)
     _register_evaluate(subparsers)
+    _register_calibrate(subparsers)
+
+
+# ------------------------------------------------------------------- tip offset
+def add_tip_offset_arguments(parser) -> None:
+    """``--tip-offset MM`` and ``--calibration FILE`` (one of them) on ``parser``."""
+    g = parser.add_argument_group("void-tip calibration (see navapp calibrate)")
+    g.add_argument(
+        "--tip-offset",
+        metavar="MM",
+        default=None,
+        help="the void ends MM past (>0) or short of (<0) the real tip; the tracker "
+        "corrects its image end by it (default 0: uncalibrated)",
+    )
+    g.add_argument(
+        "--calibration",
+        metavar="FILE",
+        default=None,
+        help="read the offset from a JSON file written by navapp calibrate --json",
+    )
+
+
+def tracker_config_from_args(args):
+    """The ``TrackerConfig`` of ``--tip-offset`` / ``--calibration``, or None for the
+    default tuning. Raises InputError for a bad value, file, or both options at once."""
+    from navapp.tracking.calibration import parse_tip_offset, read_calibration
+
+    text, path = getattr(args, "tip_offset", None), getattr(args, "calibration", None)
+    if text is not None and path is not None:
+        raise InputError("--tip-offset and --calibration both give the offset: use one")
+    if text is None and path is None:
+        return None
+    offset = parse_tip_offset(text) if text is not None else read_calibration(path)
+    from navapp.tracking.tracker import TrackerConfig
+
+    return TrackerConfig(void_tip_offset_mm=offset)
 
 
 # ------------------------------------------------------------------- simulate
@@ -176,6 +218,7 @@ def _register_evaluate(subparsers) -> None:
     p.add_argument("--results", help="score this results.csv instead of running the tracker")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures (thesis Figs 3.9-3.19)")
     p.add_argument("--json", metavar="OUT", help="write the report as JSON")
+    add_tip_offset_arguments(p)
     p.set_defaults(func=run_evaluate)
 
 
@@ -183,20 +226,88 @@ def run_evaluate(args) -> int:
     from navapp.sequence import TrackingSequence, read_results
     from navapp.tracking import evaluation
 
+    config = tracker_config_from_args(args)
+    if config is not None and args.results:
+        raise InputError(
+            "--tip-offset/--calibration set the tracker's offset; with --results nothing "
+            "is tracked (pass the offset to navapp track instead)"
+        )
     seq = TrackingSequence.open(args.sequence)
     if seq.truth is None:
         raise InputError(f"{seq.folder}: no truth.json, nothing to evaluate against")
     if args.results:
         results = read_results(args.results)
     else:
-        results = evaluation.run_tracker(seq)
+        results = evaluation.run_tracker(seq, config)
     report = evaluation.evaluate(seq, results)
+    if config is not None:
+        print(f"tracker void-tip offset: {config.void_tip_offset_mm:+.3f} mm")
     print(evaluation.format_report(report))
     if args.json:
-        Path(args.json).write_text(json.dumps(report.to_dict(), indent=2) + "\n")
+        data = report.to_dict()
+        if not args.results:
+            data["void_tip_offset_mm"] = 0.0 if config is None else config.void_tip_offset_mm
+        Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
     if args.plots:
         written = evaluation.write_plots(report, args.plots)
         if not args.results:
             written += evaluation.write_overlays(seq, results, args.plots)
         print(f"wrote {len(written)} figures to {args.plots}", file=sys.stdout)
+    return 0
+
+
+# ------------------------------------------------------------------- calibrate
+def _register_calibrate(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate",
+        help="measure where the needle's signal void ends relative to its tip (phantom runs)",
+        description=(
+            "Track phantom sequences with truth.json uncalibrated and measure the "
+            "void-tip offset: the median signed error along the needle of the tips the "
+            "image placed (tracked frames whose tip source is image or fused, needle "
+            "visible; > 0: the void ends past the real tip). Prints the offset, its "
+            "spread and the frames used, then tracks once more with it and prints the "
+            "remaining bias. Give the offset to navapp track / evaluate with "
+            "--tip-offset MM or --calibration FILE."
+        ),
+    )
+    p.add_argument(
+        "sequences", metavar="SEQ", nargs="+", help="phantom sequence folders with truth.json"
+    )
+    p.add_argument("--json", metavar="OUT", help="write the calibration as JSON")
+    p.add_argument(
+        "--min-frames",
+        type=int,
+        default=20,
+        metavar="N",
+        help="refuse when fewer frames qualify over all sequences (20)",
+    )
+    p.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="skip the second tracking run with the offset (no remaining bias printed)",
+    )
+    p.set_defaults(func=run_calibrate)
+
+
+def run_calibrate(args) -> int:
+    from navapp.sequence import TrackingSequence
+    from navapp.tracking.calibration import (
+        calibrate_void_tip_offset,
+        format_calibration,
+        write_calibration,
+    )
+
+    if args.json and Path(args.json).is_dir():
+        raise InputError(f"{args.json}: is a folder; --json names the file to write")
+    sequences = [TrackingSequence.open(folder) for folder in args.sequences]
+    calibration = calibrate_void_tip_offset(
+        sequences, min_frames=args.min_frames, verify=not args.no_verify
+    )
+    print(format_calibration(calibration))
+    if args.json:
+        write_calibration(args.json, calibration)
+        print(f"wrote {args.json}; use it with --calibration {args.json}")
+    else:
+        print(f"use it with --tip-offset {calibration.void_tip_offset_mm:.3f}")
     return 0

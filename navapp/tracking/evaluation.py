@@ -439,8 +439,9 @@ def evaluate(
     )
 
 
-def run_tracker(sequence: TrackingSequence) -> list[TrackResult]:
-    """Run navapp's tracker over every frame of ``sequence``."""
+def run_tracker(sequence: TrackingSequence, config=None) -> list[TrackResult]:
+    """Run navapp's tracker (``config``: a ``TrackerConfig``, default tuning when None)
+    over every frame of ``sequence``."""
     try:
         from navapp.tracking.tracker import track_sequence
     except ImportError as exc:
@@ -448,7 +449,7 @@ def run_tracker(sequence: TrackingSequence) -> list[TrackResult]:
             f"the tracker (navapp.tracking.tracker) is not available ({exc}); "
             "pass --results results.csv"
         ) from None
-    return list(track_sequence(sequence))
+    return list(track_sequence(sequence, config))
 
 
 def _num(v: float | None, fmt: str = ".3f") -> str:

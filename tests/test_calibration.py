@@ -1,0 +1,296 @@
+"""Void-tip calibration: the engine's sign convention, refusals, files, and the CLI end to end.
+
+Small simulated phantom runs (256x256 frames, 60 frames, wide void with noise) whose
+void ends a known distance past (+1.5 mm) or short of (-0.5 mm) the real tip.
+"""
+
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from navapp.cli import main
+from navapp.errors import InputError
+from navapp.sequence import TrackingSequence
+from navapp.tracking.calibration import (
+    CALIBRATION_FORMAT,
+    along_tip_errors,
+    calibrate_void_tip_offset,
+    format_calibration,
+    parse_tip_offset,
+    read_calibration,
+    write_calibration,
+)
+from navapp.tracking.evaluation import evaluate
+from navapp.tracking.simulator import SimulationConfig, simulate_sequence
+from navapp.tracking.tracker import TrackerConfig, track_sequence
+
+SMALL = dict(artifact=True, noise_fraction=0.05, seed=3, frames=60, columns=256, rows=256)
+
+
+def _phantom(folder, offset_mm, **changes):
+    cfg = SimulationConfig(**{**SMALL, "void_tip_offset_mm": offset_mm, **changes})
+    return TrackingSequence.open(simulate_sequence(cfg).write(folder))
+
+
+@pytest.fixture(scope="module")
+def past(tmp_path_factory):
+    """The void ends 1.5 mm past the real tip."""
+    return _phantom(tmp_path_factory.mktemp("calib") / "past", 1.5)
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory):
+    """The void ends 0.5 mm short of the real tip."""
+    return _phantom(tmp_path_factory.mktemp("calib") / "short", -0.5)
+
+
+@pytest.fixture(scope="module")
+def calibrations(past, short):
+    return {1.5: calibrate_void_tip_offset([past]), -0.5: calibrate_void_tip_offset([short])}
+
+
+@pytest.mark.parametrize("true_offset", [1.5, -0.5])
+def test_calibration_recovers_the_simulated_offset_with_its_sign(calibrations, true_offset):
+    cal = calibrations[true_offset]
+    # measured: +1.596 and -0.453 (the end detector adds its own ~0.05-0.1 mm)
+    assert cal.void_tip_offset_mm == pytest.approx(true_offset, abs=0.2)
+    assert cal.frames_used >= 40 and cal.sequences[0].frames_total == 60
+    assert cal.ci95_mm[0] <= cal.void_tip_offset_mm <= cal.ci95_mm[1]
+    assert 0.0 < cal.spread_mm < 0.5
+    # tracked with the estimate, the image-placed tips have no bias left
+    assert cal.residual_frames >= 40
+    assert abs(cal.residual_bias_mm) < 0.1
+
+
+@pytest.mark.parametrize("true_offset", [1.5, -0.5])
+def test_tracking_with_the_calibrated_offset_removes_the_bias(
+    past, short, calibrations, true_offset
+):
+    seq = past if true_offset > 0 else short
+    before = evaluate(seq, track_sequence(seq))
+    after = evaluate(seq, track_sequence(seq, calibrations[true_offset].tracker_config()))
+    # the uncalibrated bias has the offset's sign
+    assert np.sign(before.tip_along_mean_mm) == np.sign(true_offset)
+    assert abs(after.tip_along_mean_mm) < 0.35 * abs(before.tip_along_mean_mm)
+    assert after.tip_rmse_mm < before.tip_rmse_mm
+    assert after.tip_rmse_mm < 0.35  # measured 0.25 (+1.5) and 0.27 (-0.5)
+
+
+def test_a_run_already_calibrated_measures_the_remainder(past, calibrations):
+    """Estimate = the run's own offset + its residual: the same answer from any start."""
+    cal = calibrate_void_tip_offset([past], config=TrackerConfig(void_tip_offset_mm=1.0))
+    assert cal.base_offset_mm == 1.0
+    assert cal.void_tip_offset_mm == pytest.approx(calibrations[1.5].void_tip_offset_mm, abs=0.1)
+
+
+def test_errors_come_only_from_tracked_frames_placed_by_the_image(past):
+    results = track_sequence(past)
+    errors, total = along_tip_errors(past, results)
+    image_tracked = [
+        r for r in results if r.status.value == "tracked" and r.tip_source.value != "kinematics"
+    ]
+    assert total == 60 and len(errors) == len(image_tracked) > 0
+    # the first frames, before the void's end is confirmed, are placed by the robot
+    assert results[0].tip_source.value == "kinematics"
+
+
+def test_several_sequences_pool_their_frames(past, tmp_path):
+    other = _phantom(tmp_path / "other", 1.5, seed=5)
+    cal = calibrate_void_tip_offset([past, other], verify=False)
+    assert len(cal.sequences) == 2
+    assert cal.frames_used == sum(s.frames_used for s in cal.sequences)
+    assert cal.void_tip_offset_mm == pytest.approx(1.5, abs=0.2)
+    assert cal.residual_bias_mm is None
+    assert str(other.folder) in format_calibration(cal)
+
+
+def test_refuses_a_sequence_without_truth(past, tmp_path):
+    folder = tmp_path / "no_truth"
+    shutil.copytree(past.folder, folder)
+    (folder / "truth.json").unlink()
+    with pytest.raises(InputError, match=r"no truth\.json"):
+        calibrate_void_tip_offset([TrackingSequence.open(folder)])
+    with pytest.raises(InputError, match=r"no truth\.json"):  # even after a good one
+        calibrate_void_tip_offset([past, TrackingSequence.open(folder)])
+
+
+def test_refuses_when_too_few_frames_qualify(past, tmp_path):
+    # the thesis protocol over 6 frames: the void's end is never confirmed
+    seq = TrackingSequence.open(
+        simulate_sequence(replace(SimulationConfig(), frames=6, columns=256, rows=256)).write(
+            tmp_path / "short_run"
+        )
+    )
+    with pytest.raises(InputError, match="at least 20 are needed"):
+        calibrate_void_tip_offset([seq])
+    with pytest.raises(InputError, match="at least 1000 are needed"):
+        calibrate_void_tip_offset([past], min_frames=1000, verify=False)
+    with pytest.raises(InputError, match="no sequence"):
+        calibrate_void_tip_offset([])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("abc", "expected a number"),
+        ("", "expected a number"),
+        ("nan", "finite"),
+        ("-inf", "finite"),
+        ("12", "beyond"),
+    ],
+)
+def test_parse_tip_offset_refuses_nonsense(text, message):
+    with pytest.raises(InputError, match=message):
+        parse_tip_offset(text)
+
+
+def test_parse_tip_offset_accepts_numbers():
+    assert parse_tip_offset("-0.46") == -0.46
+    assert parse_tip_offset("1.5") == 1.5
+
+
+def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
+    path = write_calibration(tmp_path / "cal.json", calibrations[-0.5])
+    data = json.loads(path.read_text())
+    assert data["format"] == CALIBRATION_FORMAT
+    assert data["frames_used"] == calibrations[-0.5].frames_used
+    assert read_calibration(path) == calibrations[-0.5].void_tip_offset_mm
+    bad = tmp_path / "bad.json"
+    for text, message in (
+        ("not json", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"void_tip_offset_mm": 0.5}', "field 'format'"),
+        (f'{{"format": "{CALIBRATION_FORMAT}"}}', "missing field 'void_tip_offset_mm'"),
+        (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": NaN}}', "finite"),
+        (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": true}}', "a number"),
+        (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 40}}', "beyond"),
+    ):
+        bad.write_text(text)
+        with pytest.raises(InputError, match=message):
+            read_calibration(bad)
+    with pytest.raises(InputError, match="no such calibration file"):
+        read_calibration(tmp_path / "missing.json")
+    with pytest.raises(InputError, match="is a folder"):
+        write_calibration(tmp_path, calibrations[-0.5])
+
+
+# ------------------------------------------------------------------ command line
+def test_cli_simulate_calibrate_track_evaluate(tmp_path, capsys):
+    seq = tmp_path / "phantom"
+    assert (
+        main(
+            [
+                "simulate",
+                str(seq),
+                "--artifact",
+                "--noise",
+                "0.05",
+                "--tip-offset",
+                "-0.5",
+                "--frames",
+                "60",
+                "--size",
+                "256",
+                "256",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    cal_json = tmp_path / "cal.json"
+    assert main(["calibrate", str(seq), "--json", str(cal_json)]) == 0
+    out = capsys.readouterr().out
+    assert "void-tip offset: -0.4" in out and "short of the real tip" in out
+    assert "frames used: " in out and "along-needle bias" in out
+    offset = json.loads(cal_json.read_text())["void_tip_offset_mm"]
+    assert offset == pytest.approx(-0.5, abs=0.2)
+
+    # track with the file and with the value typed (a negative number after the option)
+    csv_file, csv_typed = tmp_path / "file.csv", tmp_path / "typed.csv"
+    assert main(["track", str(seq), "--out", str(csv_file), "--calibration", str(cal_json)]) == 0
+    assert f"void-tip offset {offset:+.3f} mm" in capsys.readouterr().out
+    assert main(["track", str(seq), "--out", str(csv_typed), "--tip-offset", f"{offset!r}"]) == 0
+    capsys.readouterr()
+    assert _same_tips(csv_file, csv_typed)  # times differ, tips do not
+
+    # evaluate: the calibrated run has a smaller along-needle bias than the uncalibrated
+    reports = {}
+    for name, extra in (("plain", []), ("calibrated", ["--tip-offset", f"{offset!r}"])):
+        out_json = tmp_path / f"{name}.json"
+        assert main(["evaluate", str(seq), "--json", str(out_json), *extra]) == 0
+        reports[name] = json.loads(out_json.read_text())
+    printed = capsys.readouterr().out
+    assert f"tracker void-tip offset: {offset:+.3f} mm" in printed
+    assert reports["plain"]["void_tip_offset_mm"] == 0.0
+    assert reports["calibrated"]["void_tip_offset_mm"] == offset
+    assert abs(reports["calibrated"]["tip_along_mean_mm"]) < abs(
+        reports["plain"]["tip_along_mean_mm"]
+    )
+    # scoring the calibrated results.csv gives the calibrated numbers
+    assert main(["evaluate", str(seq), "--results", str(csv_file)]) == 0
+    assert f"RMSE {reports['calibrated']['tip_rmse_mm']:.3f} mm" in capsys.readouterr().out
+
+
+def _same_tips(a, b):
+    from navapp.sequence import read_results
+
+    ra, rb = read_results(a), read_results(b)
+    return all(
+        x.status == y.status and np.allclose(x.tip_lps, y.tip_lps)
+        for x, y in zip(ra, rb, strict=True)
+        if x.tip_lps is not None
+    )
+
+
+def _one_line_error(capsys, argv, message):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("navapp: error:"), err
+    assert message in err, err
+
+
+def test_cli_bad_inputs_give_one_line_and_exit_2(past, tmp_path, capsys):
+    seq, out = str(past.folder), str(tmp_path / "r.csv")
+    for value, message in (("abc", "expected a number"), ("nan", "finite"), ("25", "beyond")):
+        _one_line_error(capsys, ["track", seq, "--out", out, "--tip-offset", value], message)
+        _one_line_error(capsys, ["evaluate", seq, "--tip-offset", value], message)
+    cal = tmp_path / "cal.json"
+    cal.write_text('{"format": "something else"}')
+    _one_line_error(capsys, ["track", seq, "--out", out, "--calibration", str(cal)], "format")
+    _one_line_error(
+        capsys, ["evaluate", seq, "--calibration", str(tmp_path / "none.json")], "no such"
+    )
+    _one_line_error(
+        capsys,
+        ["track", seq, "--out", out, "--tip-offset", "1", "--calibration", str(cal)],
+        "use one",
+    )
+    _one_line_error(
+        capsys, ["evaluate", seq, "--results", out, "--tip-offset", "1"], "nothing is tracked"
+    )
+    _one_line_error(capsys, ["calibrate", str(tmp_path)], "no 'frames' folder")
+    _one_line_error(capsys, ["calibrate", str(tmp_path / "nothing")], "not a sequence folder")
+    no_truth = tmp_path / "no_truth"
+    shutil.copytree(past.folder, no_truth)
+    (no_truth / "truth.json").unlink()
+    _one_line_error(capsys, ["calibrate", seq, str(no_truth)], "no truth.json")
+    _one_line_error(
+        capsys, ["calibrate", seq, "--min-frames", "500", "--no-verify"], "at least 500"
+    )
+    _one_line_error(capsys, ["calibrate", seq, "--json", str(tmp_path)], "is a folder")
+
+
+@pytest.mark.slow
+def test_realistic_phantom_run_recovers_the_simulators_offset(tmp_path):
+    """Every realism option on, full-size frames (about 10 s): the void ends 0.5 mm short."""
+    cfg = SimulationConfig.realistic(seed=1000)
+    seq = TrackingSequence.open(simulate_sequence(cfg).write(tmp_path / "realistic"))
+    cal = calibrate_void_tip_offset([seq])
+    assert cal.void_tip_offset_mm == pytest.approx(-0.5, abs=0.15)  # measured -0.459
+    assert cal.frames_used >= 100
+    assert abs(cal.residual_bias_mm) < 0.1  # measured +0.04
