@@ -16,9 +16,23 @@ run, the median ms of ``cv2.HoughLines`` over the whole thresholded frame
 frames in a second pass (``--interleave``: after navapp on every frame, so a load
 change hits both alike, but each then starts with caches the other has evicted).
 
-Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]``;
-prints a markdown table per configuration with the mean over seeds and the targets,
-writes ``benchmarks/results/tracker_seeds.json``.
+Calibrated protocol (realistic configurations only; their void ends 0.5 mm short of the
+real tip): before the test seeds, one separate phantom sequence of the same configuration
+(``--calibration-seeds``, seed 1000 by default; several seeds pool their frames as
+``navapp calibrate SEQ SEQ ...`` does; a seed that is also a test seed is refused) is
+simulated, written and read back, and
+:func:`navapp.tracking.calibration.calibrate_void_tip_offset` measures the void-tip
+offset on it (what ``navapp calibrate`` does), over ``--calibration-frames`` frames (220,
+a whole insertion, whatever ``--frames`` is; a calibration that refuses, too few frames
+placed by the void's end, is reported and the calibrated columns left out). Every test seed is
+then tracked a second time with that offset (``TrackerConfig.void_tip_offset_mm``) and
+scored the same way; the table gains the calibrated tip RMSE / p95 and the mean
+along-needle error without / with calibration. The uncalibrated columns are the first
+run's, unchanged in meaning; the times are the uncalibrated run's.
+
+Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]
+[--calibration-seeds 1000]``; prints a markdown table per configuration with the mean
+over seeds and the targets, writes ``benchmarks/results/tracker_seeds.json``.
 """
 
 from __future__ import annotations
@@ -50,8 +64,10 @@ from bench_tracking import (  # noqa: E402
 )
 from peers import OpenCVWholeFrame  # noqa: E402
 
+from navapp.errors import InputError  # noqa: E402
 from navapp.sequence import TrackingSequence  # noqa: E402
-from navapp.tracking import NeedleTracker  # noqa: E402
+from navapp.tracking import NeedleTracker, TrackerConfig  # noqa: E402
+from navapp.tracking.calibration import calibrate_void_tip_offset  # noqa: E402
 from navapp.tracking.evaluation import evaluate  # noqa: E402
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noqa: E402
 
@@ -60,8 +76,18 @@ from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noq
 CONFIGURATIONS = tuple((name, cfg, *TARGETS[name]) for name, cfg in SEQUENCES)
 
 
-def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool, interleave: bool) -> dict:
-    """Simulate, write, read back, track (then the peer, or interleaved); the scores."""
+def run_seed(
+    cfg: SimulationConfig,
+    folder: Path,
+    with_peer: bool,
+    interleave: bool,
+    calibrated: TrackerConfig | None = None,
+) -> dict:
+    """Simulate, write, read back, track (then the peer, or interleaved); the scores.
+
+    With ``calibrated`` the frames are tracked once more with that config and scored
+    under ``"calibrated"`` (accuracy only).
+    """
     seq = TrackingSequence.open(simulate_sequence(cfg).write(folder))
     frames = list(seq.frames())
     tracker = (NeedleTracker(seq.kinematics), 1)
@@ -71,12 +97,34 @@ def run_seed(cfg: SimulationConfig, folder: Path, with_peer: bool, interleave: b
     else:
         [(results, times, _)] = run_interleaved([tracker], frames)
         peer_times = run_interleaved([peer], frames)[0][1] if peer is not None else []
-    return {
+    report = evaluate(seq, results)
+    row = {
         "seed": cfg.seed,
-        **accuracy_scores(evaluate(seq, results)),
+        **accuracy_scores(report),
+        "tip_along_mean_mm": report.tip_along_mean_mm,
         "median_ms": float(np.median(times)),
         "peer_median_ms": float(np.median(peer_times)) if peer_times else None,
     }
+    if calibrated is not None:
+        cal_tracker = NeedleTracker(seq.kinematics, calibrated)
+        cal_report = evaluate(seq, [cal_tracker.step(f) for f in frames])
+        row["calibrated"] = {
+            **accuracy_scores(cal_report),
+            "tip_along_mean_mm": cal_report.tip_along_mean_mm,
+            "void_tip_offset_mm": calibrated.void_tip_offset_mm,
+        }
+    return row
+
+
+def calibrate_on(base: SimulationConfig, seeds: list[int], frames: int, folder: Path):
+    """The void-tip calibration measured on phantom sequences of ``base`` (one per seed)."""
+    sequences = []
+    for seed in seeds:
+        cfg = replace(base, frames=frames, seed=seed)
+        sequences.append(
+            TrackingSequence.open(simulate_sequence(cfg).write(folder / f"seed_{seed}"))
+        )
+    return calibrate_void_tip_offset(sequences)
 
 
 def _f(v, fmt=".3f"):
@@ -104,8 +152,25 @@ def main(argv: list[str] | None = None) -> int:
         help="step the peer after navapp on every frame (caches cold for both) instead of "
         "a separate pass over the same frames",
     )
+    ap.add_argument(
+        "--calibration-seeds",
+        type=int,
+        nargs="+",
+        default=[1000],
+        help="seeds of the phantom sequences the realistic configurations calibrate on (1000)",
+    )
+    ap.add_argument(
+        "--calibration-frames",
+        type=int,
+        default=220,
+        help="frames of each calibration sequence (220)",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tracker_seeds.json"))
     args = ap.parse_args(argv)
+    shared = sorted(set(args.calibration_seeds) & set(args.seeds))
+    if shared:
+        ap.error(f"calibration seeds {shared} are also test seeds")
+    cal_seeds = " ".join(str(v) for v in args.calibration_seeds)
     cv2.setNumThreads(1)
     started = time.perf_counter()
     out: dict = {
@@ -115,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         "frames_per_sequence": args.frames,
         "peer_interleaved": args.interleave,
         "seeds": args.seeds,
+        "calibration_seeds": args.calibration_seeds,
+        "calibration_frames": args.calibration_frames,
         "configurations": {},
     }
     tables = []
@@ -123,14 +190,37 @@ def main(argv: list[str] | None = None) -> int:
             if args.only and name not in args.only:
                 continue
             with_peer = not base.curved and not args.no_peer
+            calibration = calibrated = refused = None
+            if base.any_realism:
+                try:
+                    calibration = calibrate_on(
+                        base,
+                        args.calibration_seeds,
+                        args.calibration_frames,
+                        Path(tmp) / f"{name.replace(' ', '_')}_calibration",
+                    )
+                except InputError as exc:
+                    refused = str(exc)
+                    print(f"{name:20s} calibration refused: {exc}", file=sys.stderr)
+            if calibration is not None:
+                calibrated = calibration.tracker_config()
+                print(
+                    f"{name:20s} calibration on seed {cal_seeds}: offset "
+                    f"{calibration.void_tip_offset_mm:+.3f} mm ({calibration.frames_used} frames)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             rows = []
             for seed in args.seeds:
                 cfg = replace(base, frames=args.frames, seed=seed)
                 folder = Path(tmp) / f"{name.replace(' ', '_')}_{seed}"
-                r = run_seed(cfg, folder, with_peer, args.interleave)
+                r = run_seed(cfg, folder, with_peer, args.interleave, calibrated)
                 rows.append(r)
+                cal_note = (
+                    f", calibrated {_f(r['calibrated']['tip_rmse_mm'])} mm" if calibrated else ""
+                )
                 print(
-                    f"{name:20s} seed {seed}: rmse {_f(r['tip_rmse_mm'])} mm, "
+                    f"{name:20s} seed {seed}: rmse {_f(r['tip_rmse_mm'])} mm{cal_note}, "
                     f"median {_f(r['median_ms'], '.2f')} ms",
                     file=sys.stderr,
                     flush=True,
@@ -143,6 +233,16 @@ def main(argv: list[str] | None = None) -> int:
                 for k in ("tip_rmse_mm", "tip_p95_mm", "tip_max_mm", "median_ms", "peer_median_ms")
             }
             mean["invisible_tracked"] = int(sum(r["invisible_tracked"] for r in rows))
+            if calibrated is not None:
+                cal_rows = [r["calibrated"] for r in rows]
+                for k in ("tip_rmse_mm", "tip_p95_mm", "tip_max_mm", "tip_along_mean_mm"):
+                    vals = [c[k] for c in cal_rows if c[k] is not None]
+                    mean[f"calibrated_{k}"] = float(np.mean(vals)) if vals else None
+                vals = [r["tip_along_mean_mm"] for r in rows if r["tip_along_mean_mm"] is not None]
+                mean["tip_along_mean_mm"] = float(np.mean(vals)) if vals else None
+                mean["calibrated_invisible_tracked"] = int(
+                    sum(c["invisible_tracked"] for c in cal_rows)
+                )
             entry = {
                 "seeds": rows,
                 "mean": mean,
@@ -154,26 +254,65 @@ def main(argv: list[str] | None = None) -> int:
                     "invisible_never_tracked": mean["invisible_tracked"] == 0,
                 },
             }
+            if refused is not None:
+                entry["calibration"] = {"seeds": args.calibration_seeds, "refused": refused}
+            if calibration is not None:
+                cal_rmses = [r["calibrated"]["tip_rmse_mm"] for r in rows]
+                entry["calibration"] = {
+                    "seeds": args.calibration_seeds,
+                    "frames_per_sequence": args.calibration_frames,
+                    **calibration.to_dict(),
+                }
+                entry["targets"]["calibrated_rmse_met_every_seed"] = all(
+                    v is not None and v <= rmse_max for v in cal_rmses
+                )
+                entry["targets"]["calibrated_invisible_never_tracked"] = (
+                    mean["calibrated_invisible_tracked"] == 0
+                )
             out["configurations"][name] = entry
+            cal_head = cal_rule = ""
+            if calibration is not None:
+                cal_head = (
+                    " calibrated tip RMSE mm | calibrated p95 mm "
+                    "| along-needle mean mm, uncalibrated / calibrated |"
+                )
+                cal_rule = "---|---|---|"
             lines = [
                 f"\n**{name}** (targets: tip RMSE <= {rmse_max} mm, median <= {ms_max} ms)\n",
                 "| seed | tip RMSE mm | p95 mm | max mm | tracked/predicted/lost "
                 "| invisible reported tracked | median ms/frame | peer cv2.HoughLines ms "
-                "| peer / navapp |",
-                "|---|---|---|---|---|---|---|---|---|",
+                "| peer / navapp |" + cal_head,
+                "|---|---|---|---|---|---|---|---|---|" + cal_rule,
             ]
             for r in rows:
                 c = r["status_counts"]
+                cal_cells = ""
+                if calibration is not None:
+                    k = r["calibrated"]
+                    cal_cells = (
+                        f" {_f(k['tip_rmse_mm'])} | {_f(k['tip_p95_mm'])} "
+                        f"| {_f(r['tip_along_mean_mm'], '+.3f')} / "
+                        f"{_f(k['tip_along_mean_mm'], '+.3f')} |"
+                    )
                 lines.append(
                     f"| {r['seed']} | {_f(r['tip_rmse_mm'])} | {_f(r['tip_p95_mm'])} "
                     f"| {_f(r['tip_max_mm'])} | {c.get('tracked', 0)}/{c.get('predicted', 0)}/"
                     f"{c.get('lost', 0)} | {r['invisible_tracked']}/{r['invisible_frames']} "
                     + _time_cells(r)
+                    + cal_cells
+                )
+            cal_mean = ""
+            if calibration is not None:
+                cal_mean = (
+                    f" {_f(mean['calibrated_tip_rmse_mm'])} | {_f(mean['calibrated_tip_p95_mm'])} "
+                    f"| {_f(mean['tip_along_mean_mm'], '+.3f')} / "
+                    f"{_f(mean['calibrated_tip_along_mean_mm'], '+.3f')} |"
                 )
             lines.append(
                 f"| mean | {_f(mean['tip_rmse_mm'])} | {_f(mean['tip_p95_mm'])} "
                 f"| {_f(mean['tip_max_mm'])} | | {mean['invisible_tracked']} (sum) "
                 + _time_cells(mean)
+                + cal_mean
             )
             t = entry["targets"]
             lines.append(
@@ -182,6 +321,21 @@ def main(argv: list[str] | None = None) -> int:
                 f"invisible frames never tracked: "
                 f"{'met' if t['invisible_never_tracked'] else 'NOT met'}"
             )
+            if calibration is not None:
+                lo, hi = calibration.ci95_mm
+                lines.append(
+                    f"\nCalibrated: void-tip offset {calibration.void_tip_offset_mm:+.3f} mm "
+                    f"measured on seed(s) {cal_seeds} (never a test seed; "
+                    f"{calibration.frames_used} frames, spread {calibration.spread_mm:.3f} mm, "
+                    f"95% interval {lo:+.3f} .. {hi:+.3f} mm; simulated: "
+                    f"{base.void_tip_offset_mm:+.3f} mm); calibrated "
+                    f"RMSE target on every seed: "
+                    f"{'met' if t['calibrated_rmse_met_every_seed'] else 'NOT met'}; invisible "
+                    f"frames never tracked: "
+                    f"{'met' if t['calibrated_invisible_never_tracked'] else 'NOT met'}"
+                )
+            if refused is not None:
+                lines.append(f"\nCalibration refused (no calibrated columns): {refused}")
             tables.append("\n".join(lines))
     runtime = time.perf_counter() - started
     out["machine"]["load_average_at_end"] = list(os.getloadavg())
