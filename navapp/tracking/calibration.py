@@ -159,11 +159,7 @@ def along_tip_errors(
     order. Returns (errors, number of frames with a result). Raises
     :class:`InputError` when the sequence has no truth.json.
     """
-    if sequence.truth is None:
-        raise InputError(
-            f"{sequence.folder}: no truth.json; calibration needs a phantom run with the "
-            "true tip of every frame"
-        )
+    _require_truth(sequence)
     truth = sequence.truth.by_instance()
     errors = []
     for r in results:
@@ -179,6 +175,14 @@ def along_tip_errors(
         delta = np.asarray(r.tip_lps, dtype=np.float64) - tf.tip
         errors.append(float(delta @ tf.direction))
     return np.asarray(errors, dtype=np.float64), len(results)
+
+
+def _require_truth(sequence: TrackingSequence) -> None:
+    if sequence.truth is None:
+        raise InputError(
+            f"{sequence.folder}: no truth.json; calibration needs a phantom run with the "
+            "true tip of every frame"
+        )
 
 
 def _robust_spread(values: np.ndarray) -> float:
@@ -242,8 +246,7 @@ def calibrate_void_tip_offset(
     config = config or TrackerConfig()
     base = float(config.void_tip_offset_mm)
     for seq in sequences:  # refuse before spending time tracking any of them
-        if seq.truth is None:
-            along_tip_errors(seq, [])
+        _require_truth(seq)
     series, parts = [], []
     for seq in sequences:
         errors, total = along_tip_errors(seq, track_sequence(seq, config))
