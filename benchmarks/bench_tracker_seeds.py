@@ -26,8 +26,12 @@ offset on it (what ``navapp calibrate`` does), over ``--calibration-frames`` fra
 a whole insertion, whatever ``--frames`` is; a calibration that refuses, too few frames
 placed by the void's end, is reported and the calibrated columns left out). Every test seed is
 then tracked a second time with that offset (``TrackerConfig.void_tip_offset_mm``) and
-scored the same way; the table gains the calibrated tip RMSE / p95 and the mean
-along-needle error without / with calibration. The uncalibrated columns are the first
+scored the same way; the table gains the calibrated tip RMSE / p95 and the median
+along-needle error of the tips the image placed (the frames a calibration measures and
+corrects: ``tracked``, tip source ``image`` or ``fused``, needle visible) without / with
+calibration. The JSON also has the mean along-needle error over every visible frame
+(``tip_along_mean_mm``), which includes the frames placed by the robot's depth before
+the void's end is confirmed, with the robot's own depth error. The uncalibrated columns are the first
 run's, unchanged in meaning; the times are the uncalibrated run's.
 
 Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]
@@ -67,7 +71,7 @@ from peers import OpenCVWholeFrame  # noqa: E402
 from navapp.errors import InputError  # noqa: E402
 from navapp.sequence import TrackingSequence  # noqa: E402
 from navapp.tracking import NeedleTracker, TrackerConfig  # noqa: E402
-from navapp.tracking.calibration import calibrate_void_tip_offset  # noqa: E402
+from navapp.tracking.calibration import along_tip_errors, calibrate_void_tip_offset  # noqa: E402
 from navapp.tracking.evaluation import evaluate  # noqa: E402
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noqa: E402
 
@@ -102,18 +106,27 @@ def run_seed(
         "seed": cfg.seed,
         **accuracy_scores(report),
         "tip_along_mean_mm": report.tip_along_mean_mm,
+        "image_along_median_mm": _image_along_median(seq, results),
         "median_ms": float(np.median(times)),
         "peer_median_ms": float(np.median(peer_times)) if peer_times else None,
     }
     if calibrated is not None:
         cal_tracker = NeedleTracker(seq.kinematics, calibrated)
-        cal_report = evaluate(seq, [cal_tracker.step(f) for f in frames])
+        cal_results = [cal_tracker.step(f) for f in frames]
+        cal_report = evaluate(seq, cal_results)
         row["calibrated"] = {
             **accuracy_scores(cal_report),
             "tip_along_mean_mm": cal_report.tip_along_mean_mm,
+            "image_along_median_mm": _image_along_median(seq, cal_results),
             "void_tip_offset_mm": calibrated.void_tip_offset_mm,
         }
     return row
+
+
+def _image_along_median(seq: TrackingSequence, results) -> float | None:
+    """Median along-needle error (mm) of the tips the image placed (what calibration measures)."""
+    errors, _ = along_tip_errors(seq, results)
+    return float(np.median(errors)) if len(errors) else None
 
 
 def calibrate_on(base: SimulationConfig, seeds: list[int], frames: int, folder: Path):
@@ -235,11 +248,13 @@ def main(argv: list[str] | None = None) -> int:
             mean["invisible_tracked"] = int(sum(r["invisible_tracked"] for r in rows))
             if calibrated is not None:
                 cal_rows = [r["calibrated"] for r in rows]
-                for k in ("tip_rmse_mm", "tip_p95_mm", "tip_max_mm", "tip_along_mean_mm"):
+                along_keys = ("tip_along_mean_mm", "image_along_median_mm")
+                for k in ("tip_rmse_mm", "tip_p95_mm", "tip_max_mm", *along_keys):
                     vals = [c[k] for c in cal_rows if c[k] is not None]
                     mean[f"calibrated_{k}"] = float(np.mean(vals)) if vals else None
-                vals = [r["tip_along_mean_mm"] for r in rows if r["tip_along_mean_mm"] is not None]
-                mean["tip_along_mean_mm"] = float(np.mean(vals)) if vals else None
+                for k in along_keys:
+                    vals = [r[k] for r in rows if r[k] is not None]
+                    mean[k] = float(np.mean(vals)) if vals else None
                 mean["calibrated_invisible_tracked"] = int(
                     sum(c["invisible_tracked"] for c in cal_rows)
                 )
@@ -274,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
             if calibration is not None:
                 cal_head = (
                     " calibrated tip RMSE mm | calibrated p95 mm "
-                    "| along-needle mean mm, uncalibrated / calibrated |"
+                    "| image-placed tips, along-needle median mm, uncalibrated / calibrated |"
                 )
                 cal_rule = "---|---|---|"
             lines = [
@@ -291,8 +306,8 @@ def main(argv: list[str] | None = None) -> int:
                     k = r["calibrated"]
                     cal_cells = (
                         f" {_f(k['tip_rmse_mm'])} | {_f(k['tip_p95_mm'])} "
-                        f"| {_f(r['tip_along_mean_mm'], '+.3f')} / "
-                        f"{_f(k['tip_along_mean_mm'], '+.3f')} |"
+                        f"| {_f(r['image_along_median_mm'], '+.3f')} / "
+                        f"{_f(k['image_along_median_mm'], '+.3f')} |"
                     )
                 lines.append(
                     f"| {r['seed']} | {_f(r['tip_rmse_mm'])} | {_f(r['tip_p95_mm'])} "
@@ -305,8 +320,8 @@ def main(argv: list[str] | None = None) -> int:
             if calibration is not None:
                 cal_mean = (
                     f" {_f(mean['calibrated_tip_rmse_mm'])} | {_f(mean['calibrated_tip_p95_mm'])} "
-                    f"| {_f(mean['tip_along_mean_mm'], '+.3f')} / "
-                    f"{_f(mean['calibrated_tip_along_mean_mm'], '+.3f')} |"
+                    f"| {_f(mean['image_along_median_mm'], '+.3f')} / "
+                    f"{_f(mean['calibrated_image_along_median_mm'], '+.3f')} |"
                 )
             lines.append(
                 f"| mean | {_f(mean['tip_rmse_mm'])} | {_f(mean['tip_p95_mm'])} "
