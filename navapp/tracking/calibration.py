@@ -37,6 +37,10 @@ the uncertainty). With ``verify`` the sequences are tracked once more with the
 estimate and the residual median along-needle error is reported (about 0 when the
 calibration holds).
 
+One phantom run is not the last word: on the realistic straight simulation three
+runs (seeds 1000-1002) give -0.436, -0.349 and -0.403 mm, so several runs (pooled,
+their frames together) are worth their time.
+
 Pure numpy on top of the tracker; no Qt, no VTK.
 """
 
