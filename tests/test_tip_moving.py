@@ -117,12 +117,14 @@ def test_tracker_finds_the_depth_bias_past_a_bright_structure_beyond_the_tip():
     # realistic simulation, seed 2: the robot reports the tip ~2 mm too deep and a bright
     # structure lies ~2 mm beyond the real tip, so the step nearest the robot's depth is
     # that structure's edge; the moving end confirms the real void's end within the
-    # first 15 frames, the static end alone does not within 40
+    # first 15 frames, the static end alone does not within 40 (without the entry
+    # start, which would halve the robot's error: measured 0.49 mm with, 1.86 without)
     sim = simulate_sequence(SimulationConfig.realistic(seed=2))
     frames = list(zip(sim.frames, sim.truth.frames, strict=True))[:40]
     rms = {}
     for moving in (True, False):
-        tracker = NeedleTracker(sim.kinematics, TrackerConfig(moving_end=moving))
+        config = TrackerConfig(moving_end=moving, entry_start=False)
+        tracker = NeedleTracker(sim.kinematics, config)
         errors = []
         for frame, truth in frames:
             r = tracker.step(frame)
@@ -131,3 +133,38 @@ def test_tracker_finds_the_depth_bias_past_a_bright_structure_beyond_the_tip():
         rms[moving] = float(np.sqrt(np.mean(np.square(errors))))
     assert rms[True] < 1.0
     assert rms[False] > 1.5
+
+
+def _early_along(sim, config: TrackerConfig, last: int):
+    """(frame the image end was confirmed or None, along-needle tip RMSE mm of the
+    visible frames 1..last)."""
+    tracker = NeedleTracker(sim.kinematics, config)
+    along, confirmed = [], None
+    for frame, truth in zip(sim.frames, sim.truth.frames, strict=True):
+        if frame.instance > last:
+            break
+        r = tracker.step(frame)
+        if confirmed is None and tracker._end_confirmed:
+            confirmed = frame.instance
+        if truth.visible and r.tip_lps is not None:
+            along.append(float((r.tip_lps - truth.tip) @ truth.direction))
+    return confirmed, float(np.sqrt(np.mean(np.square(along))))
+
+
+@pytest.mark.slow
+def test_a_shorter_first_advance_confirms_the_end_sooner():
+    # realistic straight seed 29 (a training seed): the robot is ~2.7 mm too deep; with
+    # 1.4 mm of advance the moving end confirms the void's end at frame 14, with the
+    # former 2.5 mm (windows 0.5-2 mm) not within 40 frames (entry start off in both)
+    sim = simulate_sequence(SimulationConfig.realistic(seed=29))
+    short = _early_along(sim, TrackerConfig(entry_start=False), 40)
+    long = _early_along(
+        sim,
+        TrackerConfig(entry_start=False, moving_end_min_mm=2.5, moving_end_inner_mm=(0.5, 2.0)),
+        40,
+    )
+    # measured: confirmed at 14, along RMSE 1.58 mm (frames 1-40); 2.5 mm: never, 2.69 mm
+    assert short[0] is not None and short[0] <= 16
+    assert long[0] is None
+    assert short[1] < 1.75
+    assert long[1] > 2.5

@@ -63,12 +63,20 @@ def test_rows_far_from_the_refit_are_dropped(seed7):
 
 
 def test_an_end_that_stands_still_in_a_gap_is_not_fused(seed7):
-    # the tip crosses the gap from frame ~138 to ~157: the void ends at the gap's start
+    # the tip crosses the gap from frame ~138 to ~157: the void ends at the gap's start.
+    # Two rules drop that end: it does not advance (end_min_advance), and it is far
+    # from the expectation without a moving end to confirm it (doubtful_end_needs_motion)
     on, _ = _errors(seed7, TrackerConfig(), 140, 165)
-    off, _ = _errors(seed7, TrackerConfig(end_min_advance=0.0), 140, 165)
-    # measured along the needle: 0.80 mm with, 1.09 mm without
-    assert _rms(off) > 1.0
-    assert _rms(on) < 0.9
+    advance_only, _ = _errors(seed7, TrackerConfig(doubtful_end_needs_motion=False), 140, 165)
+    motion_only, _ = _errors(seed7, TrackerConfig(end_min_advance=0.0), 140, 165)
+    off, _ = _errors(
+        seed7, TrackerConfig(end_min_advance=0.0, doubtful_end_needs_motion=False), 140, 165
+    )
+    # measured along the needle: 0.76 mm with both, with either alone 0.76, 1.01 without
+    assert _rms(off) > 0.95
+    assert _rms(on) < 0.8
+    assert _rms(advance_only) < 0.8
+    assert _rms(motion_only) < 0.8
 
 
 def test_a_doubtful_end_yields_to_the_moving_end():

@@ -31,8 +31,11 @@ Per frame (:meth:`NeedleTracker.step`):
    fused with the robot's depth (:mod:`navapp.tracking.tip`); after the confirmation
    an end that stops advancing while the robot advances (the tip in a gap of the
    artifact, a structure that stands still) is not used, and one far from the
-   expectation yields to the moving end when the motion shows another. The tip is
-   reported in the image plane.
+   expectation yields to the moving end when the motion shows another, or is not
+   used when no moving end can check it. Before the confirmation, where the void
+   starts near the entry point (when the entry is in the frame with signal before
+   it) corrects the depth offset by the robot's entry error along the needle. The
+   tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
@@ -42,7 +45,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -69,10 +72,12 @@ from navapp.tracking.segmentation import (
 )
 from navapp.tracking.stats import median_rows, percentile_columns, percentiles
 from navapp.tracking.tip import (
+    ArtifactEnd,
     find_moving_end,
     find_void_end,
     fuse_tip,
     profile_noise,
+    sample_along,
     signal_loss,
     tip_source_for_weight,
 )
@@ -119,7 +124,25 @@ class TrackerConfig:
         moving_end_inner_mm, moving_end_length_tolerance_mm (see
         :func:`find_moving_end`); confirm_moved_end_after: agreeing, advancing
         moving ends that confirm the image end (fewer than confirm_end_after: the
-        motion has already ruled out the structures that stand still).
+        motion has already ruled out the structures that stand still). The first
+        moving end needs moving_end_min_mm of advance (1.4 mm, 4 frames of the
+        thesis protocol; it was 2.5 with inner (0.5, 2.0)): the step windows
+        moving_end_inner_mm must stay shorter than the advance, and the length test
+        (the darkened stretch as long as the advance, less the tolerance) stays as
+        strict in millimetres.
+    Early depth offset (before any image end is confirmed, the tip is the robot's
+    depth plus the offset b, see :meth:`NeedleTracker._use_entry_start`):
+        entry_start (on): measure the robot's entry error along the needle from where
+        the void starts (a step down of the centreline near the entry point, when the
+        entry lies in the frame with signal before it: the needle enters
+        signal-bearing skin, gel or tissue there), once entry_start_frames starts
+        agree within end_confirm_mm, searched within entry_start_search_mm of the
+        robot's entry; sigma_depth_robot_mm: the part of sigma_depth_mm that is the
+        robot's own depth error (bias, scale, slip) and that the start cannot show.
+        doubtful_end_needs_motion (on): after the confirmation a static end further
+        than end_validate_mm from the expected tip is used only when a moving end
+        agrees with it; without a frame to compare with or a moving end, it is not
+        used (off: used unless a moving end contradicts it).
     Robust tip and edges (against structures that stand still, see the tracker's
     module docstring): edge_width_tolerance (straight needles: rows of the edge refit
     whose void width differs from the rows' median width by more than this fraction
@@ -198,10 +221,15 @@ class TrackerConfig:
     reinit_inflation: float = 4.0
     min_visibility: float = 0.05
     moving_end: bool = True
-    moving_end_min_mm: float = 2.5
+    moving_end_min_mm: float = 1.4
     moving_end_history: int = 16
-    moving_end_inner_mm: tuple[float, float] = (0.5, 2.0)
+    moving_end_inner_mm: tuple[float, float] = (0.35, 1.05)
     moving_end_length_tolerance_mm: float = 0.8
+    doubtful_end_needs_motion: bool = True
+    entry_start: bool = True
+    entry_start_search_mm: float = 4.0
+    entry_start_frames: int = 3
+    sigma_depth_robot_mm: float = 1.5
     lost_after_missed: int = 40
 
 
@@ -260,6 +288,9 @@ class NeedleTracker:
         self._end_rejected: list[tuple[int, float, float, float]] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
+        # arc lengths (mm) of the void's proximal start seen so far (entry_start)
+        self._entry_starts: list[float] = []
+        self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
         # (before the image end's confirmation; after it, to check doubtful ends)
@@ -372,6 +403,8 @@ class NeedleTracker:
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
+            if self.config.entry_start and not self._entry_done and not self._end_confirmed:
+                self._use_entry_start(detection, prior)
             end = self._artifact_end(detection, s_kin + f.x[_B], s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
@@ -961,10 +994,89 @@ class NeedleTracker:
                 moved = None
                 if now_past is not None and len(s2) >= 8:
                     moved = self._moving_end(s2, now_past, s_kin - ref[0], s_expected)
+                if moved is None and c.doubtful_end_needs_motion:
+                    return None
                 if moved is None or abs(moved.arc_mm - end.arc_mm) <= c.end_validate_mm:
                     return end
                 return moved
         return end
+
+    def _entry_start(self, det: Detection, prior: PlanePrior) -> ArtifactEnd | None:
+        """Where the void starts along the detection near the robot's entry point, or None.
+
+        The needle enters signal-bearing material (skin, gel, tissue) at the entry
+        point: when that point lies in the frame with signal around it, the void
+        starts there with a *step down* of the centreline intensity. Its arc length
+        (mm, 0 = the robot's entry) is the along-needle error of the robot's entry
+        point. Found with :func:`find_void_end` on the reversed profile within
+        ``entry_start_search_mm`` of 0; None when the entry lies outside the frame or
+        no clear step exists (the needle comes from air or a dark guide).
+        """
+        c = self.config
+        ds = c.tip_step_s_mm
+        reach = c.entry_start_search_mm + 4.0
+        s = np.arange(-reach, reach + 0.5 * ds, ds)
+        step = min(prior.geometry.pixel_spacing)
+        grid = sample_along(
+            det.pixels,
+            (0, 0),
+            prior.geometry,
+            prior.reference,
+            det.shape,
+            s,
+            np.array([-step, 0.0, step]),
+        )
+        prof = grid.mean(axis=1)
+        finite = np.isfinite(prof)
+        if np.count_nonzero(finite) < 0.8 * len(prof):
+            return None
+        seen = prof[finite]
+        noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
+        end = find_void_end(
+            -s[::-1],
+            prof[::-1],
+            0.0,
+            c.entry_start_search_mm,
+            noise,
+            sigma_floor_mm=c.sigma_end_floor_mm,
+        )
+        if end is None:
+            return None
+        return replace(end, arc_mm=-end.arc_mm)
+
+    def _use_entry_start(self, det: Detection, prior: PlanePrior) -> None:
+        """Correct the depth offset by the along-needle entry error that the void's
+        proximal start shows (:meth:`_entry_start`), once ``entry_start_frames`` starts
+        agree within ``end_confirm_mm``.
+
+        The offset ``b`` is the entry error along the needle ``d`` plus the robot's own
+        depth error (bias, scale, slip) of sd ``sigma_depth_robot_mm``; the prior sd of
+        ``d`` is the rest of ``sigma_depth_mm``. A start measures ``d`` alone, so
+        ``b`` becomes the posterior mean of ``d`` with the robot's depth error's variance
+        added (not a measurement of ``b``: that would shrink toward 0 twice).
+        """
+        c = self.config
+        start = self._entry_start(det, prior)
+        if start is None:
+            return
+        self._entry_starts.append(start.arc_mm)
+        recent = self._entry_starts[-c.entry_start_frames :]
+        if len(recent) < c.entry_start_frames or max(recent) - min(recent) > c.end_confirm_mm:
+            return
+        self._entry_done = True
+        f = self._filter
+        x, P = f.x, f.P
+        var_d = max(c.sigma_depth_mm**2 - c.sigma_depth_robot_mm**2, 1e-6)
+        var_s = start.sigma_mm**2
+        z = float(np.median(recent))
+        if z * z > CHI2_999[1] * (var_d + var_s):
+            return  # not the entry: something the robot's uncertainty rules out
+        gain = var_d / (var_d + var_s)
+        x[_B] = gain * z
+        P[_B, :] = 0.0
+        P[:, _B] = 0.0
+        P[_B, _B] = gain * var_s + c.sigma_depth_robot_mm**2
+        f.reset(x, P)
 
     def _moving_end(self, s: np.ndarray, now_past, advance_mm: float, s_expected: float):
         """:func:`find_moving_end` on the (now, past) centreline pair of :meth:`_tip_profile`
