@@ -5,6 +5,7 @@ Realistic straight seed 18 (a training seed): the robot's tip is ~3 mm too deep 
 through dark tissue, so the image end is confirmed late. Where the void starts shows the
 entry error; the robot's own depth error remains. Then: an entry outside the frame and a
 needle that comes from air (no signal before the entry) leave the tracker as it was.
+The option is off by default (opt-in): the start reads ~0.5 mm before the real entry.
 """
 
 from __future__ import annotations
@@ -46,8 +47,8 @@ def test_the_start_measures_the_entry_error_along_the_needle(seed18):
     direction = truths[0].direction
     # where the real entry lies along the needle from the robot's (mm): measured -2.04
     entry_error = float((true_entry - seed18.kinematics.entry_point) @ direction)
-    tracker, on = _track(seed18.kinematics, frames, TrackerConfig())
-    _, off = _track(seed18.kinematics, frames, TrackerConfig(entry_start=False))
+    tracker, on = _track(seed18.kinematics, frames, TrackerConfig(entry_start=True))
+    _, off = _track(seed18.kinematics, frames, TrackerConfig())
     starts = np.asarray(tracker._entry_starts)
     # measured starts -2.00, -2.12, -2.37 (errors 0.56-0.93 mm: the void's start reads
     # a little before the entry in these frames, see the README's known limits)
@@ -64,8 +65,8 @@ def test_an_entry_outside_the_frame_changes_nothing():
     # the needle enters at the frame's left edge: nothing before the entry is in the frame
     cfg = SimulationConfig.realistic(seed=18, frames=25, entry_pixel=(2.0, 40.0))
     sim = simulate_sequence(cfg)
-    tracker, on = _track(sim.kinematics, sim.frames, TrackerConfig())
-    _, off = _track(sim.kinematics, sim.frames, TrackerConfig(entry_start=False))
+    tracker, on = _track(sim.kinematics, sim.frames, TrackerConfig(entry_start=True))
+    _, off = _track(sim.kinematics, sim.frames, TrackerConfig())
     assert tracker._entry_starts == []
     assert [r.status for r in on] == [r.status for r in off]
     for a, b in zip(on, off, strict=True):
@@ -87,8 +88,8 @@ def test_a_needle_that_comes_from_air_changes_nothing():
         pixels = f.pixels.copy()
         pixels[air] = float(np.percentile(pixels, 1.0))
         frames.append(dataclasses.replace(f, pixels=pixels))
-    tracker, on = _track(sim.kinematics, frames, TrackerConfig())
-    _, off = _track(sim.kinematics, frames, TrackerConfig(entry_start=False))
+    tracker, on = _track(sim.kinematics, frames, TrackerConfig(entry_start=True))
+    _, off = _track(sim.kinematics, frames, TrackerConfig())
     assert not tracker._entry_done
     assert [r.status for r in on] == [r.status for r in off]
     for a, b in zip(on, off, strict=True):

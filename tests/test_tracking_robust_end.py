@@ -47,7 +47,7 @@ def _rms(v) -> float:
 def test_void_width_keeps_the_line_off_a_merged_dark_structure(seed7):
     _, on = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0), 1, 60)
     _, off = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0, edge_width_tolerance=0.0), 1, 60)
-    # lateral tip error: measured 1.26 mm with, 1.55 mm without (the rows of normal
+    # lateral tip error: measured 1.27 mm with, 1.47 mm without (the rows of normal
     # width beside the structure still pull the line)
     assert _rms(off) > 1.45
     assert _rms(on) < 1.35
@@ -57,9 +57,11 @@ def test_rows_far_from_the_refit_are_dropped(seed7):
     # in the gap (30.8-37.7 mm) the structure alone mimics a void of the right width
     _, on = _errors(seed7, TrackerConfig(), 1, 60)
     _, off = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0), 1, 60)
-    # lateral tip error: measured 0.81 mm with, 1.26 mm without
-    assert _rms(off) > 1.15
-    assert _rms(on) < 0.9
+    # lateral tip error: measured 0.71 mm with, 1.14 mm without (0.81 / 1.26 with the
+    # former first advance of the moving end, 2.5 mm: the tip's place along the line
+    # moves its lateral error)
+    assert _rms(off) > 1.05
+    assert _rms(on) < 0.8
 
 
 def test_an_end_that_stands_still_in_a_gap_is_not_fused(seed7):

@@ -32,10 +32,10 @@ Per frame (:meth:`NeedleTracker.step`):
    an end that stops advancing while the robot advances (the tip in a gap of the
    artifact, a structure that stands still) is not used, and one far from the
    expectation yields to the moving end when the motion shows another, or is not
-   used when no moving end can check it. Before the confirmation, where the void
-   starts near the entry point (when the entry is in the frame with signal before
-   it) corrects the depth offset by the robot's entry error along the needle. The
-   tip is reported in the image plane.
+   used when no moving end can check it. Optionally (``entry_start``), before the
+   confirmation, where the void starts near the entry point (when the entry is in
+   the frame with signal before it) corrects the depth offset by the robot's entry
+   error along the needle. The tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
@@ -132,7 +132,9 @@ class TrackerConfig:
         strict in millimetres.
     Early depth offset (before any image end is confirmed, the tip is the robot's
     depth plus the offset b, see :meth:`NeedleTracker._use_entry_start`):
-        entry_start (on): measure the robot's entry error along the needle from where
+        entry_start (off: opt-in, see the README's known limits: in the simulator the
+        start reads ~0.5 mm before the real entry, which helps only while the robot
+        reports the tip too deep): measure the robot's entry error along the needle from where
         the void starts (a step down of the centreline near the entry point, when the
         entry lies in the frame with signal before it: the needle enters
         signal-bearing skin, gel or tissue there), once entry_start_frames starts
@@ -226,7 +228,7 @@ class TrackerConfig:
     moving_end_inner_mm: tuple[float, float] = (0.35, 1.05)
     moving_end_length_tolerance_mm: float = 0.8
     doubtful_end_needs_motion: bool = True
-    entry_start: bool = True
+    entry_start: bool = False
     entry_start_search_mm: float = 4.0
     entry_start_frames: int = 3
     sigma_depth_robot_mm: float = 1.5
