@@ -155,12 +155,15 @@ def _early_along(sim, config: TrackerConfig, last: int):
 def test_a_shorter_first_advance_confirms_the_end_sooner():
     # realistic straight seed 29 (a training seed): the robot is ~2.7 mm too deep; with
     # 1.4 mm of advance the moving end confirms the void's end at frame 14, with the
-    # former 2.5 mm (windows 0.5-2 mm) not within 40 frames (entry start off in both)
+    # former 2.5 mm (windows 0.5-2 mm) not within 40 frames (the tentative ends off in
+    # both, so that the RMSE shows the confirmation alone)
     sim = simulate_sequence(SimulationConfig.realistic(seed=29))
-    short = _early_along(sim, TrackerConfig(entry_start=False), 40)
+    short = _early_along(sim, TrackerConfig(tentative_sigma_mm=0.0), 40)
     long = _early_along(
         sim,
-        TrackerConfig(entry_start=False, moving_end_min_mm=2.5, moving_end_inner_mm=(0.5, 2.0)),
+        TrackerConfig(
+            tentative_sigma_mm=0.0, moving_end_min_mm=2.5, moving_end_inner_mm=(0.5, 2.0)
+        ),
         40,
     )
     # measured: confirmed at 14, along RMSE 1.58 mm (frames 1-40); 2.5 mm: never, 2.69 mm

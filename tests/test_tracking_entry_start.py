@@ -47,8 +47,10 @@ def test_the_start_measures_the_entry_error_along_the_needle(seed18):
     direction = truths[0].direction
     # where the real entry lies along the needle from the robot's (mm): measured -2.04
     entry_error = float((true_entry - seed18.kinematics.entry_point) @ direction)
-    tracker, on = _track(seed18.kinematics, frames, TrackerConfig(entry_start=True))
-    _, off = _track(seed18.kinematics, frames, TrackerConfig())
+    # the tentative moving ends off in both: the start alone
+    on_config = TrackerConfig(entry_start=True, tentative_sigma_mm=0.0)
+    tracker, on = _track(seed18.kinematics, frames, on_config)
+    _, off = _track(seed18.kinematics, frames, TrackerConfig(tentative_sigma_mm=0.0))
     starts = np.asarray(tracker._entry_starts)
     # measured starts -2.00, -2.12, -2.37 (errors 0.56-0.93 mm: the void's start reads
     # a little before the entry in these frames, see the README's known limits)

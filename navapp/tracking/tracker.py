@@ -35,7 +35,9 @@ Per frame (:meth:`NeedleTracker.step`):
    used when no moving end can check it. Optionally (``entry_start``), before the
    confirmation, where the void starts near the entry point (when the entry is in
    the frame with signal before it) corrects the depth offset by the robot's entry
-   error along the needle. The tip is reported in the image plane.
+   error along the needle. Until the confirmation, moving ends that agree already
+   pull the reported tip (tentatively: the filter waits for the confirmation). The
+   tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
 """
@@ -141,6 +143,9 @@ class TrackerConfig:
         agree within end_confirm_mm, searched within entry_start_search_mm of the
         robot's entry; sigma_depth_robot_mm: the part of sigma_depth_mm that is the
         robot's own depth error (bias, scale, slip) and that the start cannot show.
+        tentative_sigma_mm (1.0): until the confirmation, the tip is fused with the
+        agreeing moving ends of the last reinit_end_window frames at this sd (mm), the
+        filter untouched (see :meth:`NeedleTracker._tentative_tip`; 0 turns it off).
         doubtful_end_needs_motion (on): after the confirmation a static end further
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
@@ -228,6 +233,7 @@ class TrackerConfig:
     moving_end_inner_mm: tuple[float, float] = (0.35, 1.05)
     moving_end_length_tolerance_mm: float = 0.8
     doubtful_end_needs_motion: bool = True
+    tentative_sigma_mm: float = 1.0
     entry_start: bool = False
     entry_start_search_mm: float = 4.0
     entry_start_frames: int = 3
@@ -1119,6 +1125,31 @@ class NeedleTracker:
         history.append((s_kin, end.arc_mm))
         return still
 
+    def _tentative_tip(
+        self, kin_arc: float, kin_var: float, s_kin: float
+    ) -> tuple[float, TipSource] | None:
+        """Before the confirmation, the tip fused with the moving ends seen lately, or None.
+
+        A moving end already passed the motion's tests (it advanced with the needle by
+        the robot's advance, static structures cancel in it), so even one is better
+        evidence than the robot's depth; but one wrong end must not enter the filter.
+        The moving ends kept for the confirmation (within ``reinit_end_window`` frames)
+        that agree within ``end_confirm_mm`` give the offset ``z`` (their median),
+        fused with the kinematic tip ``kin_arc`` (variance ``kin_var``) at the variance
+        ``tentative_sigma_mm ** 2``, this frame only: the filter's offset is untouched
+        until the confirmation. None when off, confirmed, without such ends, or when
+        they disagree. ``s_kin``: the robot's tip arc length (mm).
+        """
+        c = self.config
+        if c.tentative_sigma_mm <= 0 or self._end_confirmed:
+            return None
+        first = self._frames - c.reinit_end_window
+        zs = [e[1] for e in self._end_pending if e[4] and e[0] >= first]
+        if not zs or max(zs) - min(zs) > c.end_confirm_mm:
+            return None
+        fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
+        return fused.arc_mm, fused.source
+
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
         """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
         c = self.config
@@ -1127,6 +1158,9 @@ class NeedleTracker:
         kin_arc = s_kin + x[_B]
         kin_var = P[_B, _B] + c.depth_noise_mm**2
         if end is None:
+            tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
+            if tentative is not None:
+                return tentative
             return kin_arc, tip_source_for_weight(1.0 - P[_B, _B] / c.sigma_depth_mm**2)
         img_arc = end.arc_mm - c.void_tip_offset_mm
         img_var = end.sigma_mm**2
@@ -1149,7 +1183,8 @@ class NeedleTracker:
             if group is None:
                 group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
             if group is None or group[-1][0] != self._frames:
-                return kin_arc, TipSource.KINEMATICS
+                tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
+                return tentative or (kin_arc, TipSource.KINEMATICS)
             z = float(np.median([e[1] for e in group]))
             self._end_confirmed = True
             self._static_ends.clear()

@@ -1,0 +1,66 @@
+"""Tentative moving ends: image evidence for the tip before the image end is confirmed.
+
+The rule on hand-made pending ends (agreeing ends pull the tip, disagreeing ones do
+not, static ends never), then realistic straight seed 22 (a training seed), whose
+image end is not confirmed within its first 25 frames: the robot reports the tip
+~2 mm too deep and the moving ends seen meanwhile already show the real end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navapp.tracking import NeedleTracker
+from navapp.tracking.result import TipSource
+from navapp.tracking.simulator import SimulationConfig, simulate_sequence
+from navapp.tracking.tracker import TrackerConfig
+
+
+def _tracker(config: TrackerConfig, pending) -> NeedleTracker:
+    """A tracker at frame 10 with ``pending`` (frame, z, end arc, robot arc, moved) ends."""
+    tracker = NeedleTracker(simulate_sequence(SimulationConfig(frames=2)).kinematics, config)
+    tracker._frames = 10
+    tracker._end_pending = list(pending)
+    return tracker
+
+
+def test_agreeing_moving_ends_pull_the_tip_disagreeing_or_static_do_not():
+    agree = [(8, -2.0, 38.0, 40.0, True), (9, -2.4, 37.9, 40.3, True)]
+    tip = _tracker(TrackerConfig(), agree)._tentative_tip(40.6, 4.09, 40.6)
+    # z = -2.2 (median) at sd 1.0 against the kinematic tip at variance 4.09
+    w = 4.09 / (4.09 + 1.0)
+    assert tip[0] == pytest.approx(40.6 - w * 2.2)
+    assert tip[1] is TipSource.IMAGE
+    disagree = [(8, -2.0, 38.0, 40.0, True), (9, 0.0, 40.3, 40.3, True)]
+    assert _tracker(TrackerConfig(), disagree)._tentative_tip(40.6, 4.09, 40.6) is None
+    static = [(8, -2.0, 38.0, 40.0, False), (9, -2.2, 38.1, 40.3, False)]
+    assert _tracker(TrackerConfig(), static)._tentative_tip(40.6, 4.09, 40.6) is None
+    old = [(-5, -2.0, 38.0, 40.0, True)]  # older than reinit_end_window frames
+    assert _tracker(TrackerConfig(), old)._tentative_tip(40.6, 4.09, 40.6) is None
+    off = _tracker(TrackerConfig(tentative_sigma_mm=0.0), agree)
+    assert off._tentative_tip(40.6, 4.09, 40.6) is None
+
+
+def _along_rms(sim, config: TrackerConfig, last: int) -> tuple[bool, float]:
+    tracker = NeedleTracker(sim.kinematics, config)
+    along = []
+    for frame, truth in zip(sim.frames, sim.truth.frames, strict=True):
+        if frame.instance > last:
+            break
+        r = tracker.step(frame)
+        if truth.visible and r.tip_lps is not None:
+            along.append(float((r.tip_lps - truth.tip) @ truth.direction))
+    return tracker._end_confirmed, float(np.sqrt(np.mean(np.square(along))))
+
+
+@pytest.mark.slow
+def test_moving_ends_pull_the_tip_before_the_confirmation():
+    sim = simulate_sequence(SimulationConfig.realistic(seed=22))
+    confirmed_on, on = _along_rms(sim, TrackerConfig(), 25)
+    confirmed_off, off = _along_rms(sim, TrackerConfig(tentative_sigma_mm=0.0), 25)
+    # frames 1-25, no image end confirmed in either: along-needle tip RMSE measured
+    # 1.09 mm with the tentative ends, 2.02 mm without (the robot's depth alone)
+    assert not confirmed_on and not confirmed_off
+    assert on < 1.25
+    assert off > 1.9
