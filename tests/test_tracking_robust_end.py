@@ -87,6 +87,6 @@ def test_a_doubtful_end_yields_to_the_moving_end():
     sim = simulate_sequence(SimulationConfig.realistic(seed=9, curved=True))
     on, _ = _errors(sim, TrackerConfig(), 1, 220)
     off, _ = _errors(sim, TrackerConfig(end_validate_mm=0.0), 1, 220)
-    # measured along the needle: 0.45 mm with, 0.65 mm without
+    # measured along the needle: 0.44 mm with, 0.64 mm without
     assert _rms(off) > 0.58
     assert _rms(on) < 0.52
