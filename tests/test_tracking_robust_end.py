@@ -47,7 +47,7 @@ def _rms(v) -> float:
 def test_void_width_keeps_the_line_off_a_merged_dark_structure(seed7):
     _, on = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0), 1, 60)
     _, off = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0, edge_width_tolerance=0.0), 1, 60)
-    # lateral tip error: measured 1.26 mm with, 1.55 mm without (the rows of normal
+    # lateral tip error: measured 1.27 mm with, 1.47 mm without (the rows of normal
     # width beside the structure still pull the line)
     assert _rms(off) > 1.45
     assert _rms(on) < 1.35
@@ -57,18 +57,28 @@ def test_rows_far_from_the_refit_are_dropped(seed7):
     # in the gap (30.8-37.7 mm) the structure alone mimics a void of the right width
     _, on = _errors(seed7, TrackerConfig(), 1, 60)
     _, off = _errors(seed7, TrackerConfig(edge_outlier_sigmas=0.0), 1, 60)
-    # lateral tip error: measured 0.81 mm with, 1.26 mm without
-    assert _rms(off) > 1.15
-    assert _rms(on) < 0.9
+    # lateral tip error: measured 0.71 mm with, 1.14 mm without (0.81 / 1.26 with the
+    # former first advance of the moving end, 2.5 mm: the tip's place along the line
+    # moves its lateral error)
+    assert _rms(off) > 1.05
+    assert _rms(on) < 0.8
 
 
 def test_an_end_that_stands_still_in_a_gap_is_not_fused(seed7):
-    # the tip crosses the gap from frame ~138 to ~157: the void ends at the gap's start
+    # the tip crosses the gap from frame ~138 to ~157: the void ends at the gap's start.
+    # Two rules drop that end: it does not advance (end_min_advance), and it is far
+    # from the expectation without a moving end to confirm it (doubtful_end_needs_motion)
     on, _ = _errors(seed7, TrackerConfig(), 140, 165)
-    off, _ = _errors(seed7, TrackerConfig(end_min_advance=0.0), 140, 165)
-    # measured along the needle: 0.80 mm with, 1.09 mm without
-    assert _rms(off) > 1.0
-    assert _rms(on) < 0.9
+    advance_only, _ = _errors(seed7, TrackerConfig(doubtful_end_needs_motion=False), 140, 165)
+    motion_only, _ = _errors(seed7, TrackerConfig(end_min_advance=0.0), 140, 165)
+    off, _ = _errors(
+        seed7, TrackerConfig(end_min_advance=0.0, doubtful_end_needs_motion=False), 140, 165
+    )
+    # measured along the needle: 0.76 mm with both, with either alone 0.76, 1.01 without
+    assert _rms(off) > 0.95
+    assert _rms(on) < 0.8
+    assert _rms(advance_only) < 0.8
+    assert _rms(motion_only) < 0.8
 
 
 def test_a_doubtful_end_yields_to_the_moving_end():
@@ -77,6 +87,6 @@ def test_a_doubtful_end_yields_to_the_moving_end():
     sim = simulate_sequence(SimulationConfig.realistic(seed=9, curved=True))
     on, _ = _errors(sim, TrackerConfig(), 1, 220)
     off, _ = _errors(sim, TrackerConfig(end_validate_mm=0.0), 1, 220)
-    # measured along the needle: 0.45 mm with, 0.65 mm without
+    # measured along the needle: 0.44 mm with, 0.64 mm without
     assert _rms(off) > 0.58
     assert _rms(on) < 0.52
