@@ -156,13 +156,20 @@ def test_a_shorter_first_advance_confirms_the_end_sooner():
     # realistic straight seed 29 (a training seed): the robot is ~2.7 mm too deep; with
     # 1.4 mm of advance the moving end confirms the void's end at frame 14, with the
     # former 2.5 mm (windows 0.5-2 mm) not within 40 frames (the tentative ends off in
-    # both, so that the RMSE shows the confirmation alone)
+    # both, so that the RMSE shows the confirmation alone; static ends only before the
+    # first frame to compare with, as when this was measured: with them also when the
+    # moving end finds nothing, the 2.5 mm setting confirms at frame 28)
     sim = simulate_sequence(SimulationConfig.realistic(seed=29))
-    short = _early_along(sim, TrackerConfig(tentative_sigma_mm=0.0), 40)
+    short = _early_along(
+        sim, TrackerConfig(tentative_sigma_mm=0.0, static_end_without_motion=False), 40
+    )
     long = _early_along(
         sim,
         TrackerConfig(
-            tentative_sigma_mm=0.0, moving_end_min_mm=2.5, moving_end_inner_mm=(0.5, 2.0)
+            tentative_sigma_mm=0.0,
+            moving_end_min_mm=2.5,
+            moving_end_inner_mm=(0.5, 2.0),
+            static_end_without_motion=False,
         ),
         40,
     )

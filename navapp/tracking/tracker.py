@@ -150,6 +150,16 @@ class TrackerConfig:
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
         used (off: used unless a moving end contradicts it).
+        static_end_without_motion (on): before the confirmation, when a frame to
+        compare with exists but the moving end finds nothing, the static end (the
+        step nearest the expected tip) still counts toward the confirmation of
+        confirm_end_after agreeing ends advancing with the robot's depth: no moving end
+        is no evidence, not a contradiction. On the thesis' blurred, noise-free images
+        the moving end never qualifies (the blurred needle's end is far shallower than
+        the white halo the compositing puts ahead of it, so the step found is the
+        halo's front, whose darkened stretch fails the length test); off: only moving
+        ends count once a frame to compare with exists, and the image end is never
+        confirmed there.
     Robust tip and edges (against structures that stand still, see the tracker's
     module docstring): edge_width_tolerance (straight needles: rows of the edge refit
     whose void width differs from the rows' median width by more than this fraction
@@ -233,6 +243,7 @@ class TrackerConfig:
     moving_end_inner_mm: tuple[float, float] = (0.35, 1.05)
     moving_end_length_tolerance_mm: float = 0.8
     doubtful_end_needs_motion: bool = True
+    static_end_without_motion: bool = True
     tentative_sigma_mm: float = 1.0
     entry_start: bool = False
     entry_start_search_mm: float = 4.0
@@ -983,7 +994,14 @@ class NeedleTracker:
         if np.count_nonzero(finite) < 8:
             return None
         if now_past is not None:
-            return self._moving_end(s, now_past, s_kin - ref[0], s_expected)
+            moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
+            if moved is not None or not c.static_end_without_motion:
+                return moved
+            # no moving end is no evidence either way (a blurred, noise-free tail, a
+            # bright halo that moves with the tip): the static end may still count
+            # toward the static confirmation, which requires confirm_end_after
+            # agreeing ends that advance with the robot's depth (the doubtful-end
+            # check below would only repeat the moving end that found nothing)
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
@@ -991,6 +1009,7 @@ class NeedleTracker:
         )
         if (
             end is not None
+            and now_past is None
             and c.moving_end
             and c.end_validate_mm > 0
             and abs(end.arc_mm - s_expected) > c.end_validate_mm
