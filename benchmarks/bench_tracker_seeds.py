@@ -1,8 +1,11 @@
-"""Tracker robustness over simulation seeds: four configurations x seeds 0-4.
+"""Tracker robustness over simulation seeds: six configurations x seeds 0-4.
 
 Configurations (576x584 frames at 0.352 mm, 220 frames, :mod:`navapp.tracking.simulator`):
-thesis protocol straight and curved, and every realism option on
-(``SimulationConfig.realistic()``) straight and curved. For every seed the sequence is
+thesis protocol straight and curved, every realism option on
+(``SimulationConfig.realistic()``) straight and curved, and the thesis protocol with
+the robot's kinematic errors (``SimulationConfig(kinematic_errors=True)``, "thesis
+straight, kinematic errors" and "thesis curved, kinematic errors", held to the thesis
+protocol's targets). For every seed the sequence is
 simulated in memory, written to a temporary folder and read back (the tracker sees
 what ``navapp track`` sees: DICOM frames, kinematics.json), tracked by
 :class:`navapp.tracking.NeedleTracker` and scored by :func:`navapp.tracking.evaluation.evaluate`
@@ -16,8 +19,8 @@ run, the median ms of ``cv2.HoughLines`` over the whole thresholded frame
 frames in a second pass (``--interleave``: after navapp on every frame, so a load
 change hits both alike, but each then starts with caches the other has evicted).
 
-Calibrated protocol (realistic configurations only; their void ends 0.5 mm short of the
-real tip): before the test seeds, one separate phantom sequence of the same configuration
+Calibrated protocol (configurations with a realism option: the realistic ones, whose void
+ends 0.5 mm short of the real tip, and the thesis ones with kinematic errors): before the test seeds, one separate phantom sequence of the same configuration
 (``--calibration-seeds``, seed 1000 by default; several seeds pool their frames as
 ``navapp calibrate SEQ SEQ ...`` does; a seed that is also a test seed is refused) is
 simulated, written and read back, and
@@ -76,8 +79,23 @@ from navapp.tracking.evaluation import evaluate  # noqa: E402
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence  # noqa: E402
 
 #: (name, config, RMSE target mm, median time target ms) per configuration: the
-#: sequences and targets of bench_tracking.py.
-CONFIGURATIONS = tuple((name, cfg, *TARGETS[name]) for name, cfg in SEQUENCES)
+#: sequences and targets of bench_tracking.py, then the thesis' with kinematic errors.
+CONFIGURATIONS = (
+    *((name, cfg, *TARGETS[name]) for name, cfg in SEQUENCES),
+    # the thesis' images with the robot's kinematics wrong (entry, direction, radius,
+    # depth bias and scale, ``SimulationConfig.kinematic_errors``): the tip must come
+    # from the image; held to the thesis protocol's targets
+    (
+        "thesis straight, kinematic errors",
+        SimulationConfig(kinematic_errors=True),
+        *TARGETS["thesis straight"],
+    ),
+    (
+        "thesis curved, kinematic errors",
+        SimulationConfig(curved=True, kinematic_errors=True),
+        *TARGETS["thesis curved"],
+    ),
+)
 
 
 def run_seed(
