@@ -18,9 +18,10 @@ from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tracker import TrackerConfig
 
 
-def _run(sim, config: TrackerConfig) -> tuple[int | None, int, float]:
+def _run(sim, config: TrackerConfig) -> tuple[int | None, int, float, int]:
     """(frame the image end was confirmed or None, moving ends among the confirming
-    frames' pending ends, tip RMSE mm over frames 10..)."""
+    frames' pending ends, tip RMSE mm over frames 10.., the newest frame that gave an
+    image end before the confirmation, 0 if none)."""
     tracker = NeedleTracker(sim.kinematics, config)
     confirmed, moved, errors = None, 0, []
     for frame, truth in zip(sim.frames, sim.truth.frames, strict=True):
@@ -30,7 +31,8 @@ def _run(sim, config: TrackerConfig) -> tuple[int | None, int, float]:
             moved = sum(bool(e[4]) for e in tracker._end_pending)
         if frame.instance >= 10:
             errors.append(float(np.linalg.norm(r.tip_lps - truth.tip)))
-    return confirmed, moved, float(np.sqrt(np.mean(np.square(errors))))
+    rmse = float(np.sqrt(np.mean(np.square(errors))))
+    return confirmed, moved, rmse, max((e[0] for e in tracker._end_pending), default=0)
 
 
 @pytest.mark.parametrize(
@@ -48,3 +50,6 @@ def test_static_ends_confirm_the_image_end_when_no_moving_end_is_found(seed, rms
     assert on[2] < rmse_on
     assert off[0] is None
     assert off[2] > rmse_off
+    # only moving ends count there once a frame to compare with exists (frame 5 on),
+    # and none was found: the last image end is from the first four frames
+    assert 1 <= off[3] <= 4
