@@ -26,7 +26,8 @@ Per frame (:meth:`NeedleTracker.step`):
 7. Mahalanobis gate, Kalman update of the shape; consistent rejections restart it;
 8. tip: the void's end along the model (a step in the intensity, nearest the
    expected tip; until the first image end is confirmed, the far edge of what
-   darkened since an earlier frame as the needle advanced), confirmed over several
+   darkened since an earlier frame as the needle advanced, or the step when that
+   finds nothing, as on the thesis' blurred images), confirmed over several
    frames and advancing with the insertion, gated against the filter's ``b`` and
    fused with the robot's depth (:mod:`navapp.tracking.tip`); after the confirmation
    an end that stops advancing while the robot advances (the tip in a gap of the
