@@ -228,13 +228,17 @@ def hough_tangent_arcs(
     kappa_step: float,
     *,
     min_distance: float = 3.0,
+    ellipse: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> ArcPeak | None:
     """Hough over arcs tangent-parametrised at the entry: ``(e, phi, kappa)`` boxes.
 
     ``local_points`` (N, 2) in reference coordinates (mm along / across the expected
     insertion direction, see :class:`navapp.tracking.curve.Reference`). Points closer
     than ``min_distance`` mm to a candidate start point do not vote (any curvature
-    passes through them). Returns None when nothing votes inside the box.
+    passes through them). ``ellipse`` = (centre (3,), covariance (3, 3), d2) keeps only
+    the bins whose squared Mahalanobis distance from ``centre`` is at most ``d2``
+    (the box's corners lie up to sqrt(3) times further out than its faces, in
+    sigmas). Returns None when nothing votes inside the box (or the ellipse).
     """
     q = np.asarray(local_points, dtype=np.float64)
     if q.shape[0] == 0:
@@ -261,6 +265,14 @@ def hough_tangent_arcs(
     )[ok]
     votes = np.broadcast_to(w[:, None, None], kappa.shape)[ok]
     acc = np.bincount(flat, weights=votes, minlength=n_e * n_p * n_k).reshape(n_e, n_p, n_k)
+    if ellipse is not None:
+        centre, cov, d2_max = ellipse
+        ks = kappa_range[0] + np.arange(n_k) * kappa_step
+        grid = np.stack(np.meshgrid(es, phis, ks, indexing="ij"), axis=-1) - np.asarray(centre)
+        d2 = np.einsum("...i,ij,...j->...", grid, np.linalg.inv(cov), grid)
+        acc[d2 > d2_max] = 0.0
+        if not acc.any():
+            return None
     _, (ie, ip, ik), v = _peak_refined(acc)
     return ArcPeak(
         ArcShape(

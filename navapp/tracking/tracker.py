@@ -112,6 +112,13 @@ class TrackerConfig:
     Segmentation: background_width_mm (black-hat element, wider than the artifact),
         noise_factor, peak_fraction (see :func:`darkness_level`).
     Hough: e_step_mm, phi_step_deg, max_bins (per axis), max_voters (pixels).
+        hough_ellipse_sigmas (curved needles; 3.0): the arc Hough keeps only the bins
+        within this many sigmas (Mahalanobis, the prediction's (e, phi, kappa)
+        covariance) of the prediction, not the whole box of roi_sigmas marginal sigmas
+        per axis whose corners lie up to sqrt(3) times further out: a dark structure
+        there outvoted the needle in the first frames of the realistic curved seed 15,
+        whose detections the gate then rejected (tip RMSE 1.39 -> 0.87 mm); 0 searches
+        the whole box (straight needles always do).
     Refit: fit_band_mm (inlier band half width), correlation_mm.
     Detection quality: min_coverage (fraction of the expected length with inliers),
         min_snr (median response along the refit over the ROI background, in noise
@@ -199,6 +206,7 @@ class TrackerConfig:
     roi_max_mm: float = 20.0
     roi_ahead_mm: float = 10.0
     hough_max_direction_deg: float = 15.0
+    hough_ellipse_sigmas: float = 3.0
     smooth_mm: float = 0.35
     background_gap_mm: float = 1.0
     noise_factor: float = 3.0
@@ -600,7 +608,7 @@ class NeedleTracker:
             return None
         local = band.to_local(rows_i, cols_i)
         weights = (response[rows_i, cols_i] - level.level).astype(np.float64)
-        peak = self._hough(local, weights, shape, se, sp, sk)
+        peak = self._hough(local, weights, shape, se, sp, sk, P)
         if peak is None:
             return None
         fit = fit_arc(
@@ -746,7 +754,7 @@ class NeedleTracker:
             self._edge_columns_cache[step] = cached
         return cached
 
-    def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float):
+    def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float, P=None):
         c = self.config
         if len(local) > c.max_voters:
             order = np.argsort(weights)[::-1][: c.max_voters]
@@ -777,6 +785,9 @@ class NeedleTracker:
         k_half = max(c.roi_sigmas * sk, 1e-4)
         n_k = min(c.max_bins, 9)
         k_step = 2.0 * k_half / (n_k - 1)
+        ellipse = None
+        if c.hough_ellipse_sigmas > 0 and P is not None:
+            ellipse = (shape.vector[:3], P[:3, :3], c.hough_ellipse_sigmas**2)
         peak = hough_tangent_arcs(
             local,
             weights,
@@ -786,6 +797,7 @@ class NeedleTracker:
             p_step,
             (shape.kappa - k_half, shape.kappa + k_half),
             k_step,
+            ellipse=ellipse,
         )
         return None if peak is None else peak.shape
 
