@@ -267,9 +267,17 @@ def hough_tangent_arcs(
     acc = np.bincount(flat, weights=votes, minlength=n_e * n_p * n_k).reshape(n_e, n_p, n_k)
     if ellipse is not None:
         centre, cov, d2_max = ellipse
-        ks = kappa_range[0] + np.arange(n_k) * kappa_step
-        grid = np.stack(np.meshgrid(es, phis, ks, indexing="ij"), axis=-1) - np.asarray(centre)
-        d2 = np.einsum("...i,ij,...j->...", grid, np.linalg.inv(cov), grid)
+        a = np.linalg.inv(cov)
+        ge = (es - centre[0])[:, None, None]
+        gp = (phis - centre[1])[None, :, None]
+        gk = (kappa_range[0] + np.arange(n_k) * kappa_step - centre[2])[None, None, :]
+        # the quadratic form on the (E, P, K) grid, axis by axis (no (E, P, K, 3) grid)
+        d2 = (
+            a[0, 0] * ge * ge
+            + a[1, 1] * gp * gp
+            + a[2, 2] * gk * gk
+            + 2.0 * (a[0, 1] * ge * gp + a[0, 2] * ge * gk + a[1, 2] * gp * gk)
+        )
         acc[d2 > d2_max] = 0.0
         if not acc.any():
             return None
