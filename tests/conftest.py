@@ -1,15 +1,21 @@
-"""Shared test set-up: headless Qt, isolated cache, and a guard against leaked threads."""
+"""Shared test set-up: headless Qt, isolated cache, a guard against leaked threads, and a
+loader for the scripts in benchmarks/."""
 
 from __future__ import annotations
 
+import importlib
 import os
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
 @pytest.fixture(autouse=True)
@@ -48,3 +54,18 @@ def window(qtbot, tmp_path, no_thread_leak):
     yield win
     win.close()
     assert win.scene.views["axial"].renderer.GetViewProps().GetNumberOfItems() == 0
+
+
+@pytest.fixture
+def load_benchmark():
+    """A function importing ``benchmarks/<name>.py`` as a module (the scripts import their
+    siblings, so the folder is on ``sys.path`` while it loads)."""
+
+    def load(name: str):
+        sys.path.insert(0, str(BENCHMARKS))
+        try:
+            return importlib.import_module(name)
+        finally:
+            sys.path.remove(str(BENCHMARKS))
+
+    return load

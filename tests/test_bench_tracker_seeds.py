@@ -1,21 +1,15 @@
 """Smoke test of benchmarks/bench_tracker_seeds.py's calibrated protocol (numbers not checked)."""
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
-
 
 @pytest.mark.slow
-def test_seed_benchmark_calibrates_on_a_separate_seed_and_reports_both(tmp_path, capsys):
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_tracker_seeds
-    finally:
-        sys.path.remove(str(BENCH))
+def test_seed_benchmark_calibrates_on_a_separate_seed_and_reports_both(
+    tmp_path, capsys, load_benchmark
+):
+    bench_tracker_seeds = load_benchmark("bench_tracker_seeds")
     out = tmp_path / "seeds.json"
     args = ["--seeds", "0", "--frames", "20", "--only", "realistic straight", "--no-peer"]
     args += ["--calibration-frames", "120", "--out", str(out)]
@@ -30,12 +24,8 @@ def test_seed_benchmark_calibrates_on_a_separate_seed_and_reports_both(tmp_path,
     assert row["calibrated"]["void_tip_offset_mm"] == entry["calibration"]["void_tip_offset_mm"]
 
 
-def test_seed_benchmark_refuses_a_calibration_seed_that_is_a_test_seed(capsys):
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_tracker_seeds
-    finally:
-        sys.path.remove(str(BENCH))
+def test_seed_benchmark_refuses_a_calibration_seed_that_is_a_test_seed(capsys, load_benchmark):
+    bench_tracker_seeds = load_benchmark("bench_tracker_seeds")
     with pytest.raises(SystemExit) as exc:
         bench_tracker_seeds.main(["--seeds", "0", "1000", "--calibration-seeds", "1000"])
     assert exc.value.code == 2

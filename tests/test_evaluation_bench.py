@@ -2,7 +2,6 @@
 numbers are not checked)."""
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,12 +10,8 @@ BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
 @pytest.mark.slow
-def test_tracking_benchmark_runs_quickly_and_writes_its_json(tmp_path, capsys):
-    sys.path.insert(0, str(BENCH))
-    try:
-        import bench_tracking
-    finally:
-        sys.path.remove(str(BENCH))
+def test_tracking_benchmark_runs_quickly_and_writes_its_json(tmp_path, capsys, load_benchmark):
+    bench_tracking = load_benchmark("bench_tracking")
     out = tmp_path / "tracking.json"
     args = ["--quick", "--frames", "3", "--out", str(out)]
     try:
@@ -39,12 +34,8 @@ def test_tracking_benchmark_runs_quickly_and_writes_its_json(tmp_path, capsys):
             assert entry[peer]["median_ms"] > 0
 
 
-def test_ab_tracker_times_two_trees_in_turn(capsys):
-    sys.path.insert(0, str(BENCH))
-    try:
-        import ab_tracker
-    finally:
-        sys.path.remove(str(BENCH))
+def test_ab_tracker_times_two_trees_in_turn(capsys, load_benchmark):
+    ab_tracker = load_benchmark("ab_tracker")
     repo = BENCH.parent
     argv = [str(repo), str(repo), "--frames", "30", "--rounds", "1", "--reps", "1"]
     assert ab_tracker.main(argv) == 0
