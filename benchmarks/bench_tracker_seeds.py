@@ -119,32 +119,32 @@ def run_seed(
     else:
         [(results, times, _)] = run_interleaved([tracker], frames)
         peer_times = run_interleaved([peer], frames)[0][1] if peer is not None else []
-    report = evaluate(seq, results)
     row = {
         "seed": cfg.seed,
-        **accuracy_scores(report),
-        "tip_along_mean_mm": report.tip_along_mean_mm,
-        "image_along_median_mm": _image_along_median(seq, results),
+        **_scores(seq, results),
         "median_ms": float(np.median(times)),
         "peer_median_ms": float(np.median(peer_times)) if peer_times else None,
     }
     if calibrated is not None:
         cal_tracker = NeedleTracker(seq.kinematics, calibrated)
-        cal_results = [cal_tracker.step(f) for f in frames]
-        cal_report = evaluate(seq, cal_results)
         row["calibrated"] = {
-            **accuracy_scores(cal_report),
-            "tip_along_mean_mm": cal_report.tip_along_mean_mm,
-            "image_along_median_mm": _image_along_median(seq, cal_results),
+            **_scores(seq, [cal_tracker.step(f) for f in frames]),
             "void_tip_offset_mm": calibrated.void_tip_offset_mm,
         }
     return row
 
 
-def _image_along_median(seq: TrackingSequence, results) -> float | None:
-    """Median along-needle error (mm) of the tips the image placed (what calibration measures)."""
+def _scores(seq: TrackingSequence, results) -> dict:
+    """Accuracy of ``results`` on ``seq``: :func:`accuracy_scores`, the mean along-needle
+    error over visible frames, and the median along-needle error (mm) of the tips the
+    image placed (what calibration measures)."""
+    report = evaluate(seq, results)
     errors, _ = along_tip_errors(seq, results)
-    return float(np.median(errors)) if len(errors) else None
+    return {
+        **accuracy_scores(report),
+        "tip_along_mean_mm": report.tip_along_mean_mm,
+        "image_along_median_mm": float(np.median(errors)) if len(errors) else None,
+    }
 
 
 def calibrate_on(base: SimulationConfig, seeds: list[int], frames: int, folder: Path):
