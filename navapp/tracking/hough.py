@@ -119,25 +119,33 @@ def hough_lines_bounded(
     if pts.shape[0] == 0:
         return None
     w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
-    n_theta = 2 * int(np.ceil(dtheta / theta_step)) + 1
-    thetas = theta0 + (np.arange(n_theta) - n_theta // 2) * theta_step
-    n_rho = 2 * int(np.ceil(drho / rho_step)) + 1
+    n_theta = 2 * math.ceil(dtheta / theta_step) + 1
+    half_t = n_theta // 2
+    thetas = np.arange(-half_t, half_t + 1) * theta_step
+    thetas += theta0
+    n_rho = 2 * math.ceil(drho / rho_step) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
     # rho bin of every point for every theta, (N, T): one matrix product
-    trig = np.vstack([np.cos(thetas), np.sin(thetas)]) * (1.0 / rho_step)
+    trig = np.empty((2, n_theta))
+    np.cos(thetas, out=trig[0])
+    np.sin(thetas, out=trig[1])
+    trig *= 1.0 / rho_step
     q = pts @ trig
     q -= rho_min / rho_step
     np.rint(q, out=q)
-    if not ((q >= 0) & (q <= n_rho - 1)).any():
-        return None
-    # votes outside the window land in two dump rows (index 0 and n_rho + 1)
-    np.clip(q, -1, n_rho, out=q)
-    ri = q.astype(np.intp)
-    ri += 1
-    ri *= n_theta
-    ri += np.arange(n_theta)
-    full = np.bincount(ri.ravel(), weights=np.repeat(w, n_theta), minlength=(n_rho + 2) * n_theta)
+    # votes outside the window land in two dump rows (index 0 and n_rho + 1): the
+    # flat bin (row + 1) * n_theta + column, in float (exact small integers)
+    np.maximum(q, -1.0, out=q)
+    np.minimum(q, float(n_rho), out=q)
+    q *= n_theta
+    q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
+    ri = q.astype(np.intp).ravel()
+    full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
     acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
+    if not acc.any() and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
+        # no point inside the window (an all-zero accumulator can also come from
+        # zero weights: only the rows tell)
+        return None
     r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
@@ -341,6 +349,10 @@ def fit_arc(
     n_par = 3 if fit_kappa else 2
     lo_s, hi_s = s_range
     bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
+    if n_par == 2 and initial.kappa == 0.0:
+        return _fit_line(
+            q, w_all, initial, band_mm, correlation_mm, lo_s, hi_s, bounded, iterations
+        )
 
     def inliers(shape: ArcShape, band: float):
         s, lat = shape.coordinates_local(q)
@@ -386,6 +398,76 @@ def fit_arc(
     if inv is None:
         return None
     cov[:n_par, :n_par] = rms * rms * inv
+    return ArcFit(shape, cov, rms, inl, s, lat)
+
+
+def _fit_line(
+    q: np.ndarray,
+    w_all: np.ndarray,
+    shape: ArcShape,
+    band_mm: float,
+    correlation_mm: float,
+    lo_s: float,
+    hi_s: float,
+    bounded: bool,
+    iterations: int,
+) -> ArcFit | None:
+    """:func:`fit_arc` of a straight line (kappa 0 and held fixed), the same steps with
+    fewer array passes: the points as homogeneous rows ``(x, y, 1)`` (3, N), so one
+    product gives the arc length, the lateral offset and a row of ones, (3, N), and one
+    more all the weighted moments of the normal equations (equal up to float rounding).
+    """
+    n = len(q)
+    q3 = np.ones((3, n))
+    q3[:2] = q.T
+
+    def inliers(shape: ArcShape, band: float):
+        c, sn = math.cos(shape.phi), math.sin(shape.phi)
+        e = shape.e
+        # (s, lateral, 1) of every point: the rotation of coordinates_local, then the
+        # start point's offsets
+        g = np.array([[c, sn, -e * sn], [-sn, c, -e * c], [0.0, 0.0, 1.0]]) @ q3
+        s, lat = g[0], g[1]
+        inl = np.abs(lat) <= band
+        if bounded:
+            inl &= s >= lo_s
+            inl &= s <= hi_s
+        return g, s, lat, inl
+
+    def moments(g: np.ndarray, w: np.ndarray) -> np.ndarray:
+        # (3, 3): sum w (s, lat, 1)^T (s, lat, 1)
+        return (g * w) @ g.T
+
+    for it in range(iterations):
+        band = band_mm if it == 0 else 0.5 * band_mm + 0.5 * band_mm / (it + 1)
+        g, s, lat, inl = inliers(shape, band)
+        if int(np.count_nonzero(inl)) < 6:
+            return None
+        m = moments(g, w_all * inl).tolist()
+        m1 = m[0][2]
+        delta = _solve_small((m[2][2], m1, m1, m[0][0]), (m[1][2], m[0][1]))
+        if delta is None:
+            return None
+        shape = ArcShape(shape.e + delta[0], shape.phi + delta[1], shape.kappa)
+        if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
+            break
+    g, s, lat, inl = inliers(shape, 0.5 * band_mm)
+    if int(np.count_nonzero(inl)) < 6:
+        return None
+    m = moments(g, w_all * inl).tolist()
+    wsum = m[2][2]
+    if wsum <= 0:
+        return None
+    rms = math.sqrt(m[1][1] / wsum)
+    si = s[inl]
+    covered = max(float(si.max() - si.min()), correlation_mm)
+    scale = (covered / correlation_mm) / wsum
+    m1 = m[0][2] * scale
+    cov = np.zeros((3, 3))
+    inv = _solve_small((wsum * scale, m1, m1, m[0][0] * scale), None)
+    if inv is None:
+        return None
+    cov[:2, :2] = rms * rms * inv
     return ArcFit(shape, cov, rms, inl, s, lat)
 
 
