@@ -33,6 +33,17 @@ def test_median_rows_and_percentile_columns_match_numpy(k):
     np.testing.assert_allclose(percentile_columns(a, 37.0), np.percentile(a, 37.0, axis=0))
 
 
+@pytest.mark.parametrize("rows", [1, 2, 45, 256, 257, 600])
+def test_percentile_columns_sorted_and_partitioned_match_numpy(rows):
+    # up to 256 rows the columns are sorted, above partitioned: both as np.percentile
+    a = np.random.default_rng(rows).normal(size=(rows, 8))
+    for q in (0.0, 37.0, 50.0, 95.0, 100.0):
+        np.testing.assert_allclose(percentile_columns(a, q), np.percentile(a, q, axis=0))
+    np.testing.assert_allclose(
+        percentile_columns(a[:, 3:], 50.0), np.percentile(a[:, 3:], 50.0, axis=0)
+    )
+
+
 def test_median_rows_propagates_nan():
     a = np.arange(12.0).reshape(3, 4)
     a[1, 2] = np.nan

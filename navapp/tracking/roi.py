@@ -174,6 +174,15 @@ class StraightBand:
         mask = self._abs_y[None, :] <= (self.half_width + extra_mm)[:, None]
         return mask if self.all_inside else mask & self.inside_frame
 
+    def outside_mask(self, extra_mm: float, every: int = 1) -> np.ndarray:
+        """(R', C) bool of every ``every``-th row: outside the band widened by ``extra_mm``
+        and inside the frame (``band_mask(extra_mm)``'s complement within the frame, on
+        ``[::every]`` of its rows, without building the other rows)."""
+        mask = self._abs_y[None, :] > (self.half_width[::every] + extra_mm)[:, None]
+        if not self.all_inside:
+            mask &= self.inside_frame[::every]
+        return mask
+
     @cached_property
     def _abs_y(self) -> np.ndarray:
         return np.abs(self.y)

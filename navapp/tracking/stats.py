@@ -15,15 +15,11 @@ __all__ = ["median_rows", "percentile_columns", "percentiles"]
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
+#: percentile_columns of at most this many rows sorts the columns (same result)
+_SORT_COLUMNS_BELOW = 256
 #: percentiles of at most this many values sort them (measured faster than a
 #: multi-kth np.partition here)
 _SORT_PERCENTILES_BELOW = 4096
-
-
-def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """numpy's linear interpolation between order statistics (monotone in ``t``)."""
-    d = b - a
-    return np.where(t >= 0.5, b - d * (1.0 - t), a + d * t)
 
 
 def percentiles(values: np.ndarray, qs) -> np.ndarray:
@@ -100,5 +96,14 @@ def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
     pos = float(q) * (n - 1) / 100.0
     lo = int(np.floor(pos))
     hi = min(lo + 1, n - 1)
-    part = np.partition(a, sorted({lo, hi}), axis=0)
-    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), np.float64(pos - lo))
+    if n <= _SORT_COLUMNS_BELOW:
+        # a sort of a few hundred rows beats np.partition's selection set-up
+        part = np.sort(a, axis=0)
+    else:
+        part = np.partition(a, sorted({lo, hi}), axis=0)
+    x0 = part[lo].astype(np.float64)
+    x1 = part[hi].astype(np.float64)
+    # numpy's linear interpolation (monotone in t), its branch chosen once for all columns
+    t = pos - lo
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t

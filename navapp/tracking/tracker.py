@@ -590,24 +590,27 @@ class NeedleTracker:
         )
         if not band.all_inside:
             response[~band.inside_frame] = 0.0
-        # local background: the band's surroundings, clear of the shifted-edge columns
-        ring = ~band.band_mask(c.background_gap_mm)
-        if not band.all_inside:
-            ring &= band.inside_frame
+        # local background: the band's surroundings, clear of the shifted-edge columns,
+        # every third row (only those rows of the mask are built)
+        ring = band.outside_mask(c.background_gap_mm, 3)
         ring[:, :k] = False
         ring[:, -k:] = False
-        samples = response[::3][ring[::3]]
+        samples = response[::3][ring]
         if samples.size < 20:
             return None
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
         if not level.usable:
             return None
-        cand = band.band_mask() & (response > level.level)
-        rows_i, cols_i = cand.nonzero()
-        if len(rows_i) < 10:
+        cand = band.band_mask()
+        cand &= response > level.level
+        # flat indices: numpy's 1-D nonzero is several times faster than the 2-D one
+        flat = cand.reshape(-1).nonzero()[0]
+        if len(flat) < 10:
             return None
+        rows_i = flat // cand.shape[1]
+        cols_i = flat - rows_i * cand.shape[1]
         local = band.to_local(rows_i, cols_i)
-        weights = (response[rows_i, cols_i] - level.level).astype(np.float64)
+        weights = (response.reshape(-1)[flat] - level.level).astype(np.float64)
         peak = self._hough(local, weights, shape, se, sp, sk, P)
         if peak is None:
             return None
@@ -1292,8 +1295,8 @@ def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> 
     """Indices (R',) of the band rows with ``s_lo <= s <= s_hi`` whose index is a multiple
     of ``every``, ascending (the band's ``s`` is sorted)."""
     every = max(int(every), 1)
-    first = int(np.searchsorted(band.s, s_lo, side="left"))
-    stop = int(np.searchsorted(band.s, s_hi, side="right"))
+    first = int(band.s.searchsorted(s_lo, side="left"))
+    stop = int(band.s.searchsorted(s_hi, side="right"))
     return np.arange(-(-first // every) * every, stop, every)
 
 
