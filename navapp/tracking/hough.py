@@ -135,8 +135,7 @@ def hough_lines_bounded(
     np.rint(q, out=q)
     # votes outside the window land in two dump rows (index 0 and n_rho + 1): the
     # flat bin (row + 1) * n_theta + column, in float (exact small integers)
-    np.maximum(q, -1.0, out=q)
-    np.minimum(q, float(n_rho), out=q)
+    q.clip(-1.0, float(n_rho), out=q)  # the method: np.clip's dispatch costs more here
     q *= n_theta
     q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
     ri = q.astype(np.intp).ravel()

@@ -269,7 +269,8 @@ def find_void_end(
 
 def profile_noise(values: np.ndarray) -> float:
     """Noise sd of a profile (M,) (finite) from the MAD of its successive differences."""
-    d = np.diff(np.asarray(values, dtype=np.float64))
+    v = np.asarray(values, dtype=np.float64)
+    d = v[1:] - v[:-1]  # np.diff without its wrapper
     if len(d) == 0:
         return 0.0
     mad = float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])

@@ -478,7 +478,12 @@ class NeedleTracker:
         tip_lps = (
             geometry.origin + tip_u * geometry.row_direction + tip_v * geometry.column_direction
         )
-        direction = normalize(tan_u * geometry.row_direction + tan_v * geometry.column_direction)
+        direction = tan_u * geometry.row_direction + tan_v * geometry.column_direction
+        norm = math.sqrt(float(direction @ direction))  # np.linalg.norm's value
+        if math.isfinite(norm) and norm >= 1e-12:
+            direction = direction / norm
+        else:
+            direction = normalize(direction)  # raises
         model = shape.to_model(prior.reference, prior.geometry, kind)
         return TrackResult(
             frame.instance,
@@ -657,7 +662,8 @@ class NeedleTracker:
             prof = _along_lines(band, strip, y_fit, float(rel[0]), step, len(rel), rows_idx)
         else:
             prof = self._along(band, strip, y_fit, rel, rows_idx)  # (R', K)
-        if prof.shape[0] < 8 or not np.isfinite(prof).all():
+        # a finite sum means every sample is finite (the sum test is the cheaper one)
+        if prof.shape[0] < 8 or not (math.isfinite(float(prof.sum())) or np.isfinite(prof).all()):
             keep = np.isfinite(prof).all(axis=1)
             prof = prof[keep]
             rows_idx = rows_idx[keep]
