@@ -85,11 +85,11 @@ class StraightBand:
     half_width: np.ndarray
     all_inside: bool = False
 
-    @property
+    @cached_property
     def step_s(self) -> float:
         return float(self.s[1] - self.s[0])
 
-    @property
+    @cached_property
     def step_y(self) -> float:
         return float(self.y[1] - self.y[0])
 
@@ -195,12 +195,20 @@ class StraightBand:
     def to_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Reference coordinates (N, 2) mm of strip positions (fractional row, column indices)."""
         rows = np.asarray(rows)
-        y = self.y[0] + np.asarray(cols, dtype=np.float64) * self.step_y
+        cols = np.asarray(cols)
+        # integer indices times a float are float64 already (the same values as
+        # converting first)
+        if cols.dtype.kind not in "iu":
+            cols = cols.astype(np.float64, copy=False)
+        y = self.y[0] + cols * self.step_y
         out = np.empty((len(y), 2))
         if self.is_straight:
             # the line's points (s cos phi, e + s sin phi) plus y along its normal
             c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
-            s = self.s[0] + rows.astype(np.float64) * self.step_s
+            s = (
+                self.s[0]
+                + (rows if rows.dtype.kind in "iu" else rows.astype(np.float64)) * self.step_s
+            )
             out[:, 0] = s * c - y * sn
             out[:, 1] = s * sn + y * c + self.shape.e
             return out

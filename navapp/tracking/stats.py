@@ -37,7 +37,8 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
         # a Python sort beats np.partition's call overhead on a few dozen values
         part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
-        part = np.sort(a)
+        part = a.copy()
+        part.sort()  # np.sort without its wrapper
     else:
         kth = set()
         for q in qs:
@@ -72,7 +73,8 @@ def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
     mid = k // 2
     if k <= _SORT_BELOW:
         # a full sort of a few columns beats np.partition's selection set-up
-        part = np.sort(a, axis=1)
+        part = a.copy()
+        part.sort(axis=1)
     else:
         part = np.partition(a, [mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
     if k % 2:
@@ -98,7 +100,8 @@ def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
     hi = min(lo + 1, n - 1)
     if n <= _SORT_COLUMNS_BELOW:
         # a sort of a few hundred rows beats np.partition's selection set-up
-        part = np.sort(a, axis=0)
+        part = a.copy()
+        part.sort(axis=0)
     else:
         part = np.partition(a, sorted({lo, hi}), axis=0)
     x0 = part[lo].astype(np.float64)

@@ -670,8 +670,7 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = prof[:, centre].min(axis=1)
-        left_lv = median_rows(prof[:, left_cols], finite=True)
-        right_lv = median_rows(prof[:, right_cols], finite=True)
+        left_lv, right_lv = _side_medians(prof, left_cols, right_cols)
         contrast = np.minimum(left_lv, right_lv) - floor
         p1, p99 = percentiles(prof, (1.0, 99.0))
         span = float(p99 - p1)
@@ -697,7 +696,7 @@ class NeedleTracker:
         j1 = np.maximum(first, 1)
         a = seg[r2, j1 - 1]
         b = seg[r2, j1]
-        frac = np.clip((level - a) / np.maximum(b - a, 1e-12), 0.0, 1.0)
+        frac = ((level - a) / np.maximum(b - a, 1e-12)).clip(0.0, 1.0)
         pos = (j1 - 1 + frac) * step
         cut = np.where(found, pos, np.nan)
         cuts = (-cut[:n], cut[n:])
@@ -1295,6 +1294,23 @@ def _along_lines(
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=float("nan"),
     )
+
+
+def _side_medians(prof: np.ndarray, left: slice, right: slice) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`median_rows` (finite) of ``prof[:, left]`` and of ``prof[:, right]`` (R,) each:
+    when both slices are as wide, one sort of the two blocks side by side (R, 2, K)."""
+    a, b = prof[:, left], prof[:, right]
+    k = a.shape[1]
+    if k != b.shape[1] or k == 0 or k > 16:
+        return median_rows(a, finite=True), median_rows(b, finite=True)
+    both = np.concatenate((a, b), axis=1).reshape(len(prof), 2, k)
+    both.sort(axis=2)
+    mid = k // 2
+    if k % 2:
+        out = both[:, :, mid].astype(np.float64)
+    else:
+        out = 0.5 * (both[:, :, mid - 1].astype(np.float64) + both[:, :, mid])
+    return out[:, 0], out[:, 1]
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
