@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navapp.tracking.curve import ArcShape
+from navapp.tracking.smallmath import inverse_3x3, solve_3x3
 
 __all__ = [
     "ArcFit",
@@ -51,9 +52,14 @@ def _parabolic_offset(left: float, centre: float, right: float) -> float:
 
 def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], float]:
     """Index of the accumulator's maximum, its sub-bin refinement per axis, and its value."""
-    flat_i = int(np.argmax(acc))
-    idx = np.unravel_index(flat_i, acc.shape)
     flat = acc.reshape(-1)
+    flat_i = int(flat.argmax())
+    idx = []
+    rest = flat_i
+    for n in reversed(acc.shape):  # np.unravel_index without its overhead
+        rest, i = divmod(rest, n)
+        idx.append(i)
+    idx.reverse()
     centre = float(flat[flat_i])
     refined = []
     stride = 1
@@ -255,26 +261,44 @@ def hough_tangent_arcs(
     phis = np.arange(phi_range[0], phi_range[1] + 0.5 * phi_step, phi_step)
     n_k = int(np.floor((kappa_range[1] - kappa_range[0]) / kappa_step + 1e-9)) + 1
     n_e, n_p = len(es), len(phis)
-    # kappa = 2 (d . n) / |d|^2 with d = q - (0, e), n = (-sin phi, cos phi)
-    dx = q[:, 0][:, None, None]  # (N, 1, 1)
-    dy = q[:, 1][:, None, None] - es[None, :, None]  # (N, E, 1)
-    r2 = dx * dx + dy * dy
-    dn = -dx * np.sin(phis)[None, None, :] + dy * np.cos(phis)[None, None, :]  # (N, E, P)
+    # kappa = 2 (d . n) / |d|^2 with d = q - (0, e), n = (-sin phi, cos phi);
+    # (E, P, N): the points innermost, so every broadcast runs long inner loops
+    dx = q[:, 0]  # (N,)
+    dy = q[:, 1][None, :] - es[:, None]  # (E, N)
+    r2 = (dx * dx + dy * dy)[:, None, :]  # (E, 1, N)
+    dn = (-dx)[None, None, :] * np.sin(phis)[None, :, None] + dy[:, None, :] * np.cos(phis)[
+        None, :, None
+    ]  # (E, P, N)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = 2.0 * dn / r2
-    ki = np.floor((kappa - kappa_range[0]) / kappa_step + 0.5)
-    ok = (ki >= 0) & (ki < n_k) & (r2 >= min_distance**2) & np.isfinite(kappa)
-    if not ok.any():
-        return None
-    flat = (
-        (np.arange(n_e)[None, :, None] * n_p + np.arange(n_p)[None, None, :]) * n_k
-        + ki.astype(np.int64)
-    )[ok]
-    votes = np.broadcast_to(w[:, None, None], kappa.shape)[ok]
-    acc = np.bincount(flat, weights=votes, minlength=n_e * n_p * n_k).reshape(n_e, n_p, n_k)
+        dn *= 2.0
+        dn /= r2
+    kappa = dn
+    near = r2 >= min_distance**2  # (E, 1, N)
+    if not (min_distance > 0 and math.isfinite(float(q.sum()))):
+        # (finite points at least min_distance > 0 from the start have a finite kappa)
+        near = near & np.isfinite(kappa)
+    kappa -= kappa_range[0]
+    kappa /= kappa_step
+    kappa += 0.5
+    ki = np.floor(kappa, out=kappa)
+    # votes outside the kappa range, or too near the start, go to two dump columns;
+    # every bin sums its votes in the points' order, as a compacted list would
+    ki = np.where(near, ki, -1.0)
+    ki.clip(-1.0, float(n_k), out=ki)
+    nk2 = n_k + 2
+    ki += ((np.arange(n_e)[:, None] * n_p + np.arange(n_p)[None, :]) * nk2 + 1.0)[:, :, None]
+    flat = ki.astype(np.intp).ravel()
+    votes = np.broadcast_to(w, ki.shape).ravel()
+    full = np.bincount(flat, weights=votes, minlength=n_e * n_p * nk2)
+    acc = full.reshape(n_e, n_p, nk2)[:, :, 1:-1]
+    if not acc.any():
+        col = flat % nk2  # all-zero votes: only the columns tell whether any fell inside
+        if not ((col >= 1) & (col <= n_k)).any():
+            return None
+    acc = np.ascontiguousarray(acc)
     if ellipse is not None:
         centre, cov, d2_max = ellipse
-        a = np.linalg.inv(cov)
+        a = inverse_3x3(cov)
         ge = (es - centre[0])[:, None, None]
         gp = (phis - centre[1])[None, :, None]
         gk = (kappa_range[0] + np.arange(n_k) * kappa_step - centre[2])[None, None, :]
@@ -510,6 +534,8 @@ def _solve_small(a, b):
         b0, b1 = float(b[0]), float(b[1])
         return ((a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det)
     try:
+        if a.shape == (3, 3):
+            return inverse_3x3(a) if b is None else solve_3x3(a, b)
         return np.linalg.inv(a) if b is None else np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
         return None

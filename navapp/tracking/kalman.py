@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navapp.tracking.smallmath import inverse_3x3
+
 __all__ = [
     "CHI2_999",
     "GatedUpdate",
@@ -167,7 +169,7 @@ class KalmanFilter:
             s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
         else:
             try:
-                s_inv = np.linalg.inv(S)
+                s_inv = inverse_3x3(S) if m == 3 else np.linalg.inv(S)
             except np.linalg.LinAlgError:
                 return GatedUpdate(False, float("inf"), gate)
         d2 = float(y @ s_inv @ y)
