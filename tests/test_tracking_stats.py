@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from navapp.tracking.stats import median_rows, percentile_columns, percentiles
+from navapp.tracking.stats import median_rows, percentile, percentile_columns, percentiles
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 10, 101, 2000])
@@ -42,6 +42,14 @@ def test_percentile_columns_sorted_and_partitioned_match_numpy(rows):
     np.testing.assert_allclose(
         percentile_columns(a[:, 3:], 50.0), np.percentile(a[:, 3:], 50.0, axis=0)
     )
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 64, 65, 5000])
+def test_percentile_is_percentiles_of_one_q(n):
+    x = np.random.default_rng(n).normal(size=n).astype(np.float32)
+    for q in (0.0, 1.0, 37.0, 50.0, 99.0, 100.0):
+        assert percentile(x, q) == percentiles(x, (q,))[0]
+        assert percentile(x, q) == pytest.approx(np.percentile(x.astype(np.float64), q))
 
 
 def test_median_rows_propagates_nan():

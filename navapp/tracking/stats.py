@@ -11,15 +11,38 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["median_rows", "percentile_columns", "percentiles"]
+__all__ = ["median_rows", "percentile", "percentile_columns", "percentiles"]
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
 #: percentile_columns of at most this many rows sorts the columns (same result)
 _SORT_COLUMNS_BELOW = 256
-#: percentiles of at most this many values sort them (measured faster than a
-#: multi-kth np.partition here)
-_SORT_PERCENTILES_BELOW = 4096
+#: percentiles of at most this many values sort them: numpy's (SIMD) sort is faster
+#: than a multi-kth np.partition at every size measured here (3k..50k values: 4-8x)
+_SORT_PERCENTILES_BELOW = 1 << 20
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """:func:`percentiles` of one ``q`` as a float (no (1,) array around it)."""
+    a = np.asarray(values).ravel()
+    n = a.size
+    if n == 0 or n > _SORT_PERCENTILES_BELOW:
+        return float(percentiles(a, (q,))[0])
+    last = n - 1
+    if n <= 64:
+        part = sorted(a.tolist())
+    else:
+        part = a.copy()
+        part.sort()
+    pos = float(q) * last / 100.0
+    lo = min(int(pos), last)
+    t = pos - lo
+    x0 = float(part[lo])
+    if t == 0.0:
+        return x0
+    x1 = float(part[min(lo + 1, last)])
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
 
 
 def percentiles(values: np.ndarray, qs) -> np.ndarray:

@@ -73,7 +73,7 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
-from navapp.tracking.stats import median_rows, percentile_columns, percentiles
+from navapp.tracking.stats import median_rows, percentile, percentile_columns, percentiles
 from navapp.tracking.tip import (
     ArtifactEnd,
     find_moving_end,
@@ -704,7 +704,7 @@ class NeedleTracker:
         centre_off = 0.5 * (cuts[0] + cuts[1])
         good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
         if c.edge_width_tolerance > 0 and not self.curved and good.sum() >= 8:
-            w_typ = float(percentiles(width[good], (50.0,))[0])
+            w_typ = percentile(width[good], 50.0)
             good &= np.abs(width - w_typ) <= c.edge_width_tolerance * w_typ
         if good.sum() < 8:
             return None
@@ -726,7 +726,7 @@ class NeedleTracker:
         # e.g. in a gap of the artifact): refit once without the rows further than
         # edge_outlier_sigmas robust sigmas (at least 0.3 mm) from it
         r = np.abs(refit.lateral)
-        sig = 1.4826 * float(percentiles(r, (50.0,))[0])
+        sig = 1.4826 * percentile(r, 50.0)
         keep = r <= max(c.edge_outlier_sigmas * sig, 0.3)
         if keep.all() or keep.sum() < 8:
             return refit
@@ -883,10 +883,10 @@ class NeedleTracker:
             nulls = nulls[:, keep]
             nulls[np.isnan(nulls)] = 0.0
         null = percentile_columns(nulls, c.score_quantile)
-        score = float(percentiles(prof, (c.score_quantile,))[0])
-        centre = float(percentiles(null, (50.0,))[0])
+        score = percentile(prof, c.score_quantile)
+        centre = percentile(null, 50.0)
         spread = max(
-            1.4826 * float(percentiles(np.abs(null - centre), (50.0,))[0]),
+            1.4826 * percentile(np.abs(null - centre), 50.0),
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
