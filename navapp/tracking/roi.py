@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import cv2
 import numpy as np
@@ -56,6 +55,28 @@ def band_half_width(
     return np.minimum(base_mm + n_sigma * std, max_mm)
 
 
+class _cached:
+    """``functools.cached_property`` without its lock (Python 3.11 takes an RLock on
+    every first access, a few microseconds, several times per frame): the value is
+    computed once per instance and stored in its ``__dict__``, which shadows this
+    non-data descriptor from then on. Bands are not shared between threads."""
+
+    def __init__(self, func) -> None:
+        self.func = func
+        self.name = func.__name__
+        self.__doc__ = func.__doc__
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        value = self.func(obj)
+        obj.__dict__[self.name] = value
+        return value
+
+
 @dataclass(frozen=True, eq=False)
 class StraightBand:
     """The ROI band resampled along the expected curve.
@@ -85,11 +106,11 @@ class StraightBand:
     half_width: np.ndarray
     all_inside: bool = False
 
-    @cached_property
+    @_cached
     def step_s(self) -> float:
         return float(self.s[1] - self.s[0])
 
-    @cached_property
+    @_cached
     def step_y(self) -> float:
         return float(self.y[1] - self.y[0])
 
@@ -116,11 +137,11 @@ class StraightBand:
             image, self.map_cols, self.map_rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
 
-    @cached_property
+    @_cached
     def centre_plane(self) -> np.ndarray:
         return self.shape.points_plane(self.reference, self.s)
 
-    @cached_property
+    @_cached
     def tangent_plane(self) -> np.ndarray:
         return self.shape.tangents_plane(self.reference, self.s)
 
@@ -137,15 +158,15 @@ class StraightBand:
             ]
         )
 
-    @cached_property
+    @_cached
     def map_cols(self) -> np.ndarray:
         return self._maps[0]
 
-    @cached_property
+    @_cached
     def map_rows(self) -> np.ndarray:
         return self._maps[1]
 
-    @cached_property
+    @_cached
     def _maps(self) -> tuple[np.ndarray, np.ndarray]:
         sr, sc = self.geometry.pixel_spacing
         centre, tang = self.centre_plane, self.tangent_plane
@@ -160,7 +181,7 @@ class StraightBand:
         )
         return cols, rows
 
-    @cached_property
+    @_cached
     def inside_frame(self) -> np.ndarray:
         """(R, C) bool: the sample lies inside the frame."""
         if self.all_inside:
@@ -183,11 +204,11 @@ class StraightBand:
             mask &= self.inside_frame[::every]
         return mask
 
-    @cached_property
+    @_cached
     def _abs_y(self) -> np.ndarray:
         return np.abs(self.y)
 
-    @cached_property
+    @_cached
     def centre_local(self) -> tuple[np.ndarray, np.ndarray]:
         """Points (R, 2) and unit tangents (R, 2) of the band's curve at the rows, reference coordinates."""
         return self.shape.points_local(self.s), self.shape.tangents_local(self.s)
