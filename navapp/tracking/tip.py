@@ -24,11 +24,12 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
-from navapp.tracking.stats import median_rows, percentiles
+from navapp.tracking.stats import percentile
 
 __all__ = [
     "ArtifactEnd",
@@ -223,7 +224,7 @@ def find_void_end(
     if len(s) < 8:
         return None
     step = float(s[1] - s[0])
-    a, b = (max(round(x / step), 1) for x in inner_mm)
+    a, b = max(round(inner_mm[0] / step), 1), max(round(inner_mm[1] / step), 1)
     width = b - a + 1
     n = len(v)
     # candidates: s within the search window (s ascending) with both windows inside
@@ -231,25 +232,37 @@ def find_void_end(
     stop = min(int(s.searchsorted(expected_mm + search_mm, side="right")), n - b)
     if stop - first < 3:
         return None
-    idx = np.arange(first, stop)
-    # both windows of every candidate in one gather and one partition: the rows
-    # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond)
-    starts = np.concatenate([idx - b, idx + a])
-    both = median_rows(v[starts[:, None] + np.arange(width)])
-    before, beyond = both[: len(idx)], both[len(idx) :]
-    ok = np.isfinite(before) & np.isfinite(beyond)
-    stepv = np.where(ok, beyond - before, -np.inf)
+    m = stop - first  # candidates j = first .. stop - 1
+    # both windows of every candidate, one copy and one sort: the rows
+    # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond), cut from the
+    # sliding windows of v
+    win = as_strided(v, shape=(n - width + 1, width), strides=(v.strides[0], v.strides[0]))
+    both = np.concatenate((win[first - b : stop - b], win[first + a : stop + a]))
+    both.sort(axis=1)  # NaN sort last: a row holding one ends with it
+    mid = width // 2
+    if width % 2:
+        med = both[:, mid].copy()
+    else:
+        med = 0.5 * (both[:, mid - 1] + both[:, mid])
+    med[np.isnan(both[:, -1])] = np.nan  # median_rows: NaN for rows holding a NaN
+    before, beyond = med[:m], med[m:]
+    stepv = beyond - before
+    if not math.isfinite(float(stepv.sum())):
+        # (a finite difference means both medians are finite)
+        ok = np.isfinite(before) & np.isfinite(beyond)
+        stepv = np.where(ok, stepv, -np.inf)
     noise = max(float(noise), 1e-12)
     best_val = float(stepv.max())
     if not np.isfinite(best_val) or best_val < min_step * noise:
         return None
-    interior = np.zeros(len(idx), dtype=bool)
-    interior[1:-1] = (stepv[1:-1] >= stepv[:-2]) & (stepv[1:-1] >= stepv[2:])
-    cand = (interior & (stepv >= max(relative_peak * best_val, min_step * noise))).nonzero()[0]
+    inner = stepv[1:-1]  # local maxima among the interior candidates
+    peaks = (inner >= stepv[:-2]) & (inner >= stepv[2:])
+    peaks &= inner >= max(relative_peak * best_val, min_step * noise)
+    cand = peaks.nonzero()[0] + 1
     if len(cand) == 0:
         cand = np.array([int(stepv.argmax())])
-    j = int(cand[np.abs(s[idx[cand]] - expected_mm).argmin()])
-    i = int(idx[j])
+    j = int(cand[np.abs(s[cand + first] - expected_mm).argmin()])
+    i = first + j
     half = 0.5 * (before[j] + beyond[j])
     # refine: the upward crossing of half-way nearest to the candidate, within the windows
     lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
@@ -273,7 +286,7 @@ def profile_noise(values: np.ndarray) -> float:
     d = v[1:] - v[:-1]  # np.diff without its wrapper
     if len(d) == 0:
         return 0.0
-    mad = float(percentiles(np.abs(d - percentiles(d, (50.0,))[0]), (50.0,))[0])
+    mad = percentile(np.abs(d - percentile(d, 50.0)), 50.0)
     return 1.4826 * mad / math.sqrt(2.0)
 
 
@@ -289,7 +302,7 @@ def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) 
     """
     past = np.asarray(past, dtype=np.float64)
     ok = np.isfinite(past)
-    level = float(percentiles(past[ok], (90.0,))[0]) if ok.any() else 0.0
+    level = percentile(past[ok], 90.0) if ok.any() else 0.0
     if level <= 0:
         return np.full(past.shape, np.nan)
     return (past - np.asarray(now, dtype=np.float64)) / np.maximum(past, floor_fraction * level)
