@@ -162,7 +162,7 @@ class KalmanFilter:
         S = P[:m, :m] + R
         y = z - x[:m]
         if m == 2:
-            a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+            a, b, c, d = S.ravel().tolist()
             det = a * d - b * c
             if not (math.isfinite(det) and det > 0.0):
                 return GatedUpdate(False, float("inf"), gate)

@@ -123,7 +123,7 @@ def valley_darkness(
     void there could be seen at all), ``smoothed`` the smoothed strip.
     """
     img = np.ascontiguousarray(strip, dtype=np.float32)
-    sx, sy = (smooth_px, smooth_px) if np.isscalar(smooth_px) else smooth_px
+    sx, sy = smooth_px if isinstance(smooth_px, (tuple, list, np.ndarray)) else (smooth_px,) * 2
     if sx > 0 or sy > 0:
         img = cv2.GaussianBlur(
             img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE

@@ -559,8 +559,8 @@ class NeedleTracker:
         c = self.config
         geometry = prior.geometry
         step = min(geometry.pixel_spacing)
-        se, sp, sk = (math.sqrt(max(P[i, i], 0.0)) for i in (_E, _PHI, _KAPPA))
-        sb = math.sqrt(max(P[_B, _B], 0.0))
+        diag = P.diagonal().tolist()
+        se, sp, sk, sb = (math.sqrt(max(diag[i], 0.0)) for i in (_E, _PHI, _KAPPA, _B))
         s_end = s_tip + max(c.roi_ahead_mm, 3.0 * sb)
         if s_end < c.min_length_mm:
             return None
@@ -942,7 +942,7 @@ class NeedleTracker:
             )
             y_det = line_lateral_offset(base, det.shape, s)
             tip_strip = tip_band.sample(det.pixels)
-            rows = np.arange(len(s))
+            rows = range(len(s))  # every row (_along_lines reads the first two and the count)
             # the centre's three columns and the two sides, each equally spaced
             v = c.valley_offset_mm
             across = _along_lines(tip_band, tip_strip, y_det, -step, step, 3, rows)
