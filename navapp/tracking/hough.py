@@ -444,13 +444,24 @@ def _fit_line(
     q3 = np.ones((3, n))
     q3[:2] = q.T
 
+    two_sided = bounded and math.isfinite(lo_s) and math.isfinite(hi_s)
+    mid_s, half_s = 0.5 * (lo_s + hi_s), 0.5 * (hi_s - lo_s)
+
     def inliers(shape: ArcShape, band: float):
         c, sn = math.cos(shape.phi), math.sin(shape.phi)
         e = shape.e
         # (s, lateral, 1) of every point: the rotation of coordinates_local, then the
-        # start point's offsets
-        g = np.array([[c, sn, -e * sn], [-sn, c, -e * c], [0.0, 0.0, 1.0]]) @ q3
+        # start point's offsets; with an s range, a fourth row s - its middle, so one
+        # |.| <= limit test covers the band and the range
+        rows = [[c, sn, -e * sn], [-sn, c, -e * c], [0.0, 0.0, 1.0]]
+        if two_sided:
+            rows.append([c, sn, -e * sn - mid_s])
+        g = np.array(rows) @ q3
         s, lat = g[0], g[1]
+        if two_sided:
+            inl = np.abs(g[1::2]) <= np.array([[band], [half_s]])
+            inl = inl[0] & inl[1]
+            return g[:3], s, lat, inl
         inl = np.abs(lat) <= band
         if bounded:
             inl &= s >= lo_s

@@ -217,22 +217,29 @@ class StraightBand:
         """Reference coordinates (N, 2) mm of strip positions (fractional row, column indices)."""
         rows = np.asarray(rows)
         cols = np.asarray(cols)
+        if self.is_straight:
+            # the line's points (s cos phi, e + s sin phi) plus y along its normal, with
+            # s = s0 + row ds and y = y0 + column dy: one affine map of (row, column, 1)
+            c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
+            ds, dy = self.step_s, self.step_y
+            s0, y0 = float(self.s[0]), float(self.y[0])
+            a = np.array(
+                [
+                    [ds * c, -dy * sn, s0 * c - y0 * sn],
+                    [ds * sn, dy * c, s0 * sn + y0 * c + self.shape.e],
+                ]
+            )
+            h = np.empty((3, len(cols)))
+            h[0] = rows
+            h[1] = cols
+            h[2] = 1.0
+            return (a @ h).T  # (N, 2), a view of the (2, N) product
         # integer indices times a float are float64 already (the same values as
         # converting first)
         if cols.dtype.kind not in "iu":
             cols = cols.astype(np.float64, copy=False)
         y = self.y[0] + cols * self.step_y
         out = np.empty((len(y), 2))
-        if self.is_straight:
-            # the line's points (s cos phi, e + s sin phi) plus y along its normal
-            c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
-            s = (
-                self.s[0]
-                + (rows if rows.dtype.kind in "iu" else rows.astype(np.float64)) * self.step_s
-            )
-            out[:, 0] = s * c - y * sn
-            out[:, 1] = s * sn + y * c + self.shape.e
-            return out
         if rows.dtype.kind in "iu":
             centre, tang = self.centre_local
             centre, tang = centre[rows], tang[rows]
