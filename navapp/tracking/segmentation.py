@@ -141,10 +141,16 @@ def valley_darkness(
     # cv2's element-wise float32 operations: the same IEEE results as numpy's, with
     # less per-call overhead on these small arrays
     side = cv2.min(padded[:, 2 * k :], padded[:, : -2 * k])
-    den = cv2.max(cv2.subtract(side, float(np.float32(lo))), float(np.float32(min_contrast * span)))
-    response = cv2.divide(cv2.max(cv2.subtract(side, img), 0.0), den)
     if with_sides:
-        return response, (side - np.float32(lo)) / np.float32(span), img
+        sides = (side - np.float32(lo)) / np.float32(span)
+    # in place where possible: fewer strip-sized buffers keep the caches warmer
+    response = cv2.subtract(side, img)
+    cv2.max(response, 0.0, dst=response)
+    den = cv2.subtract(side, float(np.float32(lo)), dst=side)
+    cv2.max(den, float(np.float32(min_contrast * span)), dst=den)
+    cv2.divide(response, den, dst=response)
+    if with_sides:
+        return response, sides, img
     return response
 
 
