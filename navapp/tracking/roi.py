@@ -126,12 +126,14 @@ class StraightBand:
         """
         image = np.ascontiguousarray(image, dtype=np.float32)
         if self.is_straight:
+            # positional arguments: the binding parses them faster than keywords
             return cv2.warpAffine(
                 image,
                 self._pixel_affine,
                 (len(self.y), len(self.s)),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_REPLICATE,
+                None,
+                cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                cv2.BORDER_REPLICATE,
             )
         return cv2.remap(
             image, self.map_cols, self.map_rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE

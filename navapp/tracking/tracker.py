@@ -88,6 +88,7 @@ from navapp.tracking.tip import (
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
 _E, _PHI, _KAPPA, _B = 0, 1, 2, 3
+_NAN = float("nan")
 # added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
 _DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
 
@@ -670,7 +671,8 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = prof[:, centre].min(axis=1)
-        left_lv, right_lv = _side_medians(prof, left_cols, right_cols)
+        left_lv = median_rows(prof[:, left_cols], finite=True)
+        right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
         p1, p99 = percentiles(prof, (1.0, 99.0))
         span = float(p99 - p1)
@@ -1286,31 +1288,16 @@ def _along_lines(
             [0.0, float(every), float(r0)],
         ]
     )
+    # positional arguments (dst, flags, borderMode, borderValue): parsed faster
     return cv2.warpAffine(
         values,
         m,
         (n_offsets, len(rows)),
-        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=float("nan"),
+        None,
+        cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        cv2.BORDER_CONSTANT,
+        _NAN,
     )
-
-
-def _side_medians(prof: np.ndarray, left: slice, right: slice) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`median_rows` (finite) of ``prof[:, left]`` and of ``prof[:, right]`` (R,) each:
-    when both slices are as wide, one sort of the two blocks side by side (R, 2, K)."""
-    a, b = prof[:, left], prof[:, right]
-    k = a.shape[1]
-    if k != b.shape[1] or k == 0 or k > 16:
-        return median_rows(a, finite=True), median_rows(b, finite=True)
-    both = np.concatenate((a, b), axis=1).reshape(len(prof), 2, k)
-    both.sort(axis=2)
-    mid = k // 2
-    if k % 2:
-        out = both[:, :, mid].astype(np.float64)
-    else:
-        out = 0.5 * (both[:, :, mid - 1].astype(np.float64) + both[:, :, mid])
-    return out[:, 0], out[:, 1]
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
