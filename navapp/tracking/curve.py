@@ -163,7 +163,7 @@ class ArcShape:
         dy = q[:, 1] - self.e
         along = dx * c + dy * sn
         across = dy * c - dx * sn
-        extent = float(np.max(np.abs(along), initial=0.0))
+        extent = float(np.abs(along).max()) if along.size else 0.0
         if abs(k) * extent < 1e-6:
             # second-order correction keeps tiny curvatures consistent with the arc
             return along, across - 0.5 * k * along * along
@@ -229,12 +229,18 @@ class ArcShape:
             p1 = (u0 / sc, v0 / sr)
             p2 = ((u0 + du) / sc, (v0 + dv) / sr)
             return NeedleModel("line", line_normal_form(p1, p2))
-        p0, _t, n = self.start_local()
+        # start_local, ref.to_plane and geometry.plane_to_pixel of the centre, in
+        # scalars (the same operations in the same order)
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
-        centre_local = p0 + n / k
-        centre_px = geometry.plane_to_pixel(ref.to_plane(centre_local))[0]
-        spacing = 0.5 * (geometry.pixel_spacing[0] + geometry.pixel_spacing[1])
-        return NeedleModel("arc", (centre_px[0], centre_px[1], abs(1.0 / k) / spacing))
+        t0, t1 = float(np.cos(self.phi)), float(np.sin(self.phi))
+        cx, cy = 0.0 + (-t1) / k, self.e + t0 / k  # p0 + n / k, n = (-t1, t0)
+        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+        px, py = float(ref.point[0]), float(ref.point[1])
+        u = px + cx * tx - cy * ty
+        v = py + cx * ty + cy * tx
+        sr, sc = geometry.pixel_spacing
+        spacing = 0.5 * (sr + sc)
+        return NeedleModel("arc", (u / sc, v / sr, abs(1.0 / k) / spacing))
 
 
 def line_normal_form(p1, p2) -> tuple[float, float]:

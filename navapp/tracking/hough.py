@@ -508,7 +508,8 @@ def _fit_line(
 def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     """``J^T W J`` (n, n) and ``J^T W y`` (n,) for ``J = (1, s, s^2 / 2)[:n_par]`` from moments.
 
-    For two parameters as tuples of floats (see :func:`_solve_small`).
+    For two parameters as tuples of floats, for three ``J^T W J`` as nested lists and
+    ``J^T W y`` as a tuple (see :func:`_solve_small`).
     """
     ws = w * s
     # ``@`` of 1-D arrays is their dot product, without np.dot's Python dispatcher
@@ -519,16 +520,24 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     wss = ws * s
     m3, m4 = float(wss @ s), float((wss * s) @ s)
     r2 = 0.5 * float(wss @ y)
-    jtj = np.array([[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]])
-    return jtj, np.array([r0, r1, r2])
+    # nested lists: _solve_small inverts them in floats (no array round trip)
+    jtj = [[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]]
+    return jtj, (r0, r1, r2)
 
 
 def _solve_small(a, b):
     """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular.
 
-    ``a`` is an (n, n) array or, for 2x2, the tuple ``(a00, a01, a10, a11)``; a 2x2
-    solve returns a tuple of two floats, the others arrays.
+    ``a`` is an (n, n) array, for 2x2 the tuple ``(a00, a01, a10, a11)``, for 3x3 also
+    nested lists; a 2x2 or 3x3 solve returns a tuple of floats, the others arrays, an
+    inverse is an array.
     """
+    if isinstance(a, list):
+        # 3x3 as nested lists of floats (see _normal_equations)
+        try:
+            return inverse_3x3(a) if b is None else solve_3x3(a, b)
+        except np.linalg.LinAlgError:
+            return None
     if isinstance(a, tuple):
         # 2x2 as Python floats (a00, a01, a10, a11): no array round trip
         a00, a01, a10, a11 = a

@@ -293,7 +293,7 @@ def lateral_offset(
     """
     pts = other.points_local(s)
     d = pts - centre
-    along = np.sum(d * tangent, axis=1)
+    along = d[:, 0] * tangent[:, 0] + d[:, 1] * tangent[:, 1]  # np.sum(axis=1) of two
     across = d[:, 1] * tangent[:, 0] - d[:, 0] * tangent[:, 1]
     # slide along ``other`` by -along to come back onto the row's normal line
     t_other = other.tangents_local(s)

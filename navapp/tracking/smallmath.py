@@ -20,14 +20,12 @@ import numpy as np
 __all__ = ["inverse_3x3", "solve_3x3"]
 
 
-def inverse_3x3(a) -> np.ndarray:
-    """Inverse (3, 3) of ``a`` (3, 3) (any nested sequence or array with a positive
-    diagonal for the fast path). Raises ``np.linalg.LinAlgError`` when singular, like
-    ``np.linalg.inv``."""
-    rows = a.tolist() if isinstance(a, np.ndarray) else [list(r) for r in a]
+def _inverse_rows(rows) -> list[list[float]] | None:
+    """Inverse of the 3x3 ``rows`` (nested lists of floats) by the equilibrated
+    adjugate, or None when the fast path does not apply (see the module docstring)."""
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = rows
     if not (a00 > 0.0 and a11 > 0.0 and a22 > 0.0) or not math.isfinite(a00 + a11 + a22):
-        return np.linalg.inv(np.asarray(a, dtype=np.float64))
+        return None
     s0, s1, s2 = 1.0 / math.sqrt(a00), 1.0 / math.sqrt(a11), 1.0 / math.sqrt(a22)
     b00, b01, b02 = a00 * s0 * s0, a01 * s0 * s1, a02 * s0 * s2
     b10, b11, b12 = a10 * s1 * s0, a11 * s1 * s1, a12 * s1 * s2
@@ -37,7 +35,7 @@ def inverse_3x3(a) -> np.ndarray:
     c02 = b10 * b21 - b11 * b20
     det = b00 * c00 + b01 * c01 + b02 * c02
     if det == 0.0 or not math.isfinite(det):
-        return np.linalg.inv(np.asarray(a, dtype=np.float64))
+        return None
     c10 = b02 * b21 - b01 * b22
     c11 = b00 * b22 - b02 * b20
     c12 = b01 * b20 - b00 * b21
@@ -46,17 +44,32 @@ def inverse_3x3(a) -> np.ndarray:
     c22 = b00 * b11 - b01 * b10
     # inv(a) = D inv(D a D) D, inv(b) = C^T / det
     r = 1.0 / det
-    return np.array(
-        [
-            [c00 * r * s0 * s0, c10 * r * s0 * s1, c20 * r * s0 * s2],
-            [c01 * r * s1 * s0, c11 * r * s1 * s1, c21 * r * s1 * s2],
-            [c02 * r * s2 * s0, c12 * r * s2 * s1, c22 * r * s2 * s2],
-        ]
-    )
+    return [
+        [c00 * r * s0 * s0, c10 * r * s0 * s1, c20 * r * s0 * s2],
+        [c01 * r * s1 * s0, c11 * r * s1 * s1, c21 * r * s1 * s2],
+        [c02 * r * s2 * s0, c12 * r * s2 * s1, c22 * r * s2 * s2],
+    ]
 
 
-def solve_3x3(a, b) -> np.ndarray:
-    """``a^-1 b`` (3,) for ``a`` (3, 3) and ``b`` (3,), through :func:`inverse_3x3`."""
-    inv = inverse_3x3(a).tolist()
+def _rows(a) -> list:
+    return a.tolist() if isinstance(a, np.ndarray) else [[float(v) for v in r] for r in a]
+
+
+def inverse_3x3(a) -> np.ndarray:
+    """Inverse (3, 3) of ``a`` (3, 3) (an array or nested sequences). Raises
+    ``np.linalg.LinAlgError`` when singular, like ``np.linalg.inv``."""
+    inv = _inverse_rows(_rows(a))
+    if inv is None:
+        return np.linalg.inv(np.asarray(a, dtype=np.float64))
+    return np.array(inv)
+
+
+def solve_3x3(a, b) -> tuple[float, float, float]:
+    """``a^-1 b`` as three floats for ``a`` (3, 3) and ``b`` (3,), through the inverse
+    of :func:`inverse_3x3`. Raises ``np.linalg.LinAlgError`` when singular."""
+    rows = _rows(a)
+    inv = _inverse_rows(rows)
+    if inv is None:
+        inv = np.linalg.inv(np.asarray(rows, dtype=np.float64)).tolist()
     b0, b1, b2 = (float(v) for v in b)
-    return np.array([row[0] * b0 + row[1] * b1 + row[2] * b2 for row in inv])
+    return tuple(row[0] * b0 + row[1] * b1 + row[2] * b2 for row in inv)
