@@ -674,6 +674,10 @@ class NeedleTracker:
         left_lv = median_rows(prof[:, left_cols], finite=True)
         right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
+        if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
+            # the test below needs contrast > (a positive fraction of the span >= 0):
+            # already fewer than 8 rows pass contrast > 0 (exact, without the span)
+            return None
         p1, p99 = percentiles(prof, (1.0, 99.0))
         span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
