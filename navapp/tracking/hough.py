@@ -115,11 +115,15 @@ def hough_lines_bounded(
     dtheta: float = np.radians(15.0),
     rho_step: float = 1.0,
     theta_step: float = np.radians(1.0),
+    *,
+    points_h: np.ndarray | None = None,
 ) -> LinePeak | None:
     """Standard Hough Transform over ``rho0 +- drho`` x ``theta0 +- dtheta`` only.
 
     ``points`` (N, 2) as (x, y); ``weights`` (N,) votes per point (None: 1 each).
     Angles in radians. Returns None when no point votes inside the window.
+    ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
+    has them (the window's offset then rides in the one product).
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.shape[0] == 0:
@@ -132,12 +136,16 @@ def hough_lines_bounded(
     n_rho = 2 * math.ceil(drho / rho_step) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
     # rho bin of every point for every theta, (N, T): one matrix product
-    trig = np.empty((2, n_theta))
+    trig = np.empty((3, n_theta))
     np.cos(thetas, out=trig[0])
     np.sin(thetas, out=trig[1])
-    trig *= 1.0 / rho_step
-    q = pts @ trig
-    q -= rho_min / rho_step
+    trig[:2] *= 1.0 / rho_step
+    trig[2] = -rho_min / rho_step
+    if points_h is not None:
+        q = points_h.T @ trig  # (x, y, 1) . (cos, sin, -rho_min) / rho_step
+    else:
+        q = pts @ trig[:2]
+        q -= rho_min / rho_step
     np.rint(q, out=q)
     # votes outside the window land in two dump rows (index 0 and n_rho + 1): the
     # flat bin (row + 1) * n_theta + column, in float (exact small integers)
@@ -355,6 +363,7 @@ def fit_arc(
     correlation_mm: float = 1.0,
     s_range: tuple[float, float] = (-np.inf, np.inf),
     iterations: int = 3,
+    points_h: np.ndarray | None = None,
 ) -> ArcFit | None:
     """Gauss-Newton refit of ``initial`` on points within ``band_mm`` of the current shape.
 
@@ -365,6 +374,8 @@ def fit_arc(
     blur), used to scale the covariance: ``rms^2 (J^T W J)^-1`` with ``W`` normalised
     to one independent sample per ``correlation_mm`` of covered length, so a wide,
     blurred artifact is not mistaken for thousands of independent measurements.
+    ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
+    has them (the straight line fit works on those).
     """
     q = np.asarray(local_points, dtype=np.float64)
     w_all = np.asarray(weights, dtype=np.float64)
@@ -374,7 +385,7 @@ def fit_arc(
     bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
     if n_par == 2 and initial.kappa == 0.0:
         return _fit_line(
-            q, w_all, initial, band_mm, correlation_mm, lo_s, hi_s, bounded, iterations
+            q, w_all, initial, band_mm, correlation_mm, lo_s, hi_s, bounded, iterations, points_h
         )
 
     def inliers(shape: ArcShape, band: float):
@@ -434,15 +445,18 @@ def _fit_line(
     hi_s: float,
     bounded: bool,
     iterations: int,
+    points_h: np.ndarray | None = None,
 ) -> ArcFit | None:
     """:func:`fit_arc` of a straight line (kappa 0 and held fixed), the same steps with
     fewer array passes: the points as homogeneous rows ``(x, y, 1)`` (3, N), so one
     product gives the arc length, the lateral offset and a row of ones, (3, N), and one
     more all the weighted moments of the normal equations (equal up to float rounding).
     """
-    n = len(q)
-    q3 = np.ones((3, n))
-    q3[:2] = q.T
+    if points_h is not None:
+        q3 = points_h
+    else:
+        q3 = np.ones((3, len(q)))
+        q3[:2] = q.T
 
     two_sided = bounded and math.isfinite(lo_s) and math.isfinite(hi_s)
     mid_s, half_s = 0.5 * (lo_s + hi_s), 0.5 * (hi_s - lo_s)

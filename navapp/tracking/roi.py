@@ -220,22 +220,7 @@ class StraightBand:
         rows = np.asarray(rows)
         cols = np.asarray(cols)
         if self.is_straight:
-            # the line's points (s cos phi, e + s sin phi) plus y along its normal, with
-            # s = s0 + row ds and y = y0 + column dy: one affine map of (row, column, 1)
-            c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
-            ds, dy = self.step_s, self.step_y
-            s0, y0 = float(self.s[0]), float(self.y[0])
-            a = np.array(
-                [
-                    [ds * c, -dy * sn, s0 * c - y0 * sn],
-                    [ds * sn, dy * c, s0 * sn + y0 * c + self.shape.e],
-                ]
-            )
-            h = np.empty((3, len(cols)))
-            h[0] = rows
-            h[1] = cols
-            h[2] = 1.0
-            return (a @ h).T  # (N, 2), a view of the (2, N) product
+            return self.to_local_h(rows, cols)[:2].T  # (N, 2), a view of the (3, N) product
         # integer indices times a float are float64 already (the same values as
         # converting first)
         if cols.dtype.kind not in "iu":
@@ -252,6 +237,28 @@ class StraightBand:
         out[:, 0] = centre[:, 0] - y * tang[:, 1]
         out[:, 1] = centre[:, 1] + y * tang[:, 0]
         return out
+
+    def to_local_h(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """:meth:`to_local` of a straight band as homogeneous rows (3, N): x, y and ones."""
+        if not self.is_straight:
+            raise ValueError("to_local_h needs a straight band")
+        # the line's points (s cos phi, e + s sin phi) plus y along its normal, with
+        # s = s0 + row ds and y = y0 + column dy: one affine map of (row, column, 1)
+        c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
+        ds, dy = self.step_s, self.step_y
+        s0, y0 = float(self.s[0]), float(self.y[0])
+        a = np.array(
+            [
+                [ds * c, -dy * sn, s0 * c - y0 * sn],
+                [ds * sn, dy * c, s0 * sn + y0 * c + self.shape.e],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        h = np.empty((3, len(cols)))
+        h[0] = rows
+        h[1] = cols
+        h[2] = 1.0
+        return a @ h
 
     def lateral_of(self, other: ArcShape) -> np.ndarray:
         """(R,) lateral offset (mm, strip columns' axis) of ``other`` at each row's arc length.

@@ -615,9 +615,14 @@ class NeedleTracker:
             return None
         rows_i = flat // cand.shape[1]
         cols_i = flat - rows_i * cand.shape[1]
-        local = band.to_local(rows_i, cols_i)
+        if band.is_straight:
+            # homogeneous rows (x, y, 1) (3, N): the Hough and the line fit use them as is
+            local_h = band.to_local_h(rows_i, cols_i)
+            local = local_h[:2].T
+        else:
+            local_h, local = None, band.to_local(rows_i, cols_i)
         weights = (response.reshape(-1)[flat] - level.level).astype(np.float64)
-        peak = self._hough(local, weights, shape, se, sp, sk, P)
+        peak = self._hough(local, weights, shape, se, sp, sk, P, local_h)
         if peak is None:
             return None
         fit = fit_arc(
@@ -628,6 +633,7 @@ class NeedleTracker:
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             s_range=(-1.0, s_end),
+            points_h=local_h,
         )
         if fit is None:
             return None
@@ -715,7 +721,8 @@ class NeedleTracker:
         if good.sum() < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
-        local = band.to_local(rows_idx[good], cols)
+        local_h = band.to_local_h(rows_idx[good], cols) if band.is_straight else None
+        local = local_h[:2].T if local_h is not None else band.to_local(rows_idx[good], cols)
         weights = np.ones(int(good.sum()))
         refit = fit_arc(
             local,
@@ -725,6 +732,7 @@ class NeedleTracker:
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             iterations=2,
+            points_h=local_h,
         )
         if refit is None or c.edge_outlier_sigmas <= 0 or self.curved:
             return refit
@@ -744,6 +752,7 @@ class NeedleTracker:
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             iterations=2,
+            points_h=None if local_h is None else local_h[:, keep],
         )
         return refit if again is None else again
 
@@ -768,11 +777,15 @@ class NeedleTracker:
             self._edge_columns_cache[step] = cached
         return cached
 
-    def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float, P=None):
+    def _hough(
+        self, local, weights, shape: ArcShape, se: float, sp: float, sk: float, P=None, local_h=None
+    ):
         c = self.config
         if len(local) > c.max_voters:
             order = np.argsort(weights)[::-1][: c.max_voters]
             local, weights = local[order], weights[order]
+            if local_h is not None:
+                local_h = local_h[:, order]
         e_half = max(c.roi_sigmas * se, 2.0 * c.e_step_mm)
         p_half = min(
             max(c.roi_sigmas * sp, math.radians(2.0 * c.phi_step_deg)),
@@ -791,6 +804,7 @@ class NeedleTracker:
                 dtheta=p_half,
                 rho_step=e_step,
                 theta_step=p_step,
+                points_h=local_h,
             )
             if peak is None:
                 return None
