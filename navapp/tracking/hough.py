@@ -343,6 +343,7 @@ class ArcFit:
         inliers: (N,) bool mask into the points given.
         s: (N,) arc length (mm) of every point given along the refined shape.
         lateral: (N,) signed lateral distance (mm) of every point from the refined shape.
+        inlier_extent: ``s[inliers].max() - s[inliers].min()`` (mm), the covered length.
     """
 
     shape: ArcShape
@@ -351,6 +352,7 @@ class ArcFit:
     inliers: np.ndarray
     s: np.ndarray
     lateral: np.ndarray
+    inlier_extent: float | None = None
 
 
 def fit_arc(
@@ -424,7 +426,8 @@ def fit_arc(
     if wsum <= 0:
         return None
     rms = math.sqrt(float((wi * yi) @ yi) / wsum)
-    covered = max(float(si.max() - si.min()), correlation_mm)
+    extent = float(si.max() - si.min())
+    covered = max(extent, correlation_mm)
     n_independent = covered / correlation_mm
     jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
     cov = np.zeros((3, 3))
@@ -432,7 +435,7 @@ def fit_arc(
     if inv is None:
         return None
     cov[:n_par, :n_par] = rms * rms * inv
-    return ArcFit(shape, cov, rms, inl, s, lat)
+    return ArcFit(shape, cov, rms, inl, s, lat, extent)
 
 
 def _fit_line(
@@ -508,7 +511,8 @@ def _fit_line(
         return None
     rms = math.sqrt(m[1][1] / wsum)
     si = s[inl]
-    covered = max(float(si.max() - si.min()), correlation_mm)
+    extent = float(si.max() - si.min())
+    covered = max(extent, correlation_mm)
     scale = (covered / correlation_mm) / wsum
     m1 = m[0][2] * scale
     cov = np.zeros((3, 3))
@@ -516,7 +520,7 @@ def _fit_line(
     if inv is None:
         return None
     cov[:2, :2] = rms * rms * inv
-    return ArcFit(shape, cov, rms, inl, s, lat)
+    return ArcFit(shape, cov, rms, inl, s, lat, extent)
 
 
 def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):

@@ -98,6 +98,7 @@ class KalmanFilter:
         n = len(self._x)
         if self._P.shape != (n, n) or self._Q.shape != (n, n):
             raise ValueError(f"P0 and Q must be {n}x{n}")
+        self._eye = np.eye(n)  # copied per update (np.eye itself costs more)
 
     @property
     def x(self) -> np.ndarray:
@@ -176,7 +177,7 @@ class KalmanFilter:
         if not math.isfinite(d2) or d2 > gate:
             return GatedUpdate(False, d2, gate)
         K = pht @ s_inv
-        ikh = np.eye(len(x))
+        ikh = self._eye.copy() if len(self._eye) == len(x) else np.eye(len(x))
         ikh[:, :m] -= K
         P_new = ikh @ P @ ikh.T + K @ R @ K.T
         self._x = x + K @ y

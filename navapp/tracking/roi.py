@@ -51,8 +51,20 @@ def band_half_width(
     sum ``sqrt(sigma_e^2 + (s sigma_phi)^2 + (s^2 sigma_kappa / 2)^2)`` (mm, rad, 1/mm).
     """
     s = np.maximum(np.asarray(s, dtype=np.float64), 0.0)
-    std = np.sqrt(sigma_e**2 + (s * sigma_phi) ** 2 + (0.5 * s * s * sigma_kappa) ** 2)
-    return np.minimum(base_mm + n_sigma * std, max_mm)
+    # in place, the same operations in the same order as
+    # sqrt(sigma_e^2 + (s sigma_phi)^2 + (s s sigma_kappa / 2)^2)
+    var = s * sigma_phi
+    var *= var
+    var += sigma_e**2
+    bend = 0.5 * s
+    bend *= s
+    bend *= sigma_kappa
+    bend *= bend
+    var += bend
+    std = np.sqrt(var, out=var)
+    std *= n_sigma
+    std += base_mm
+    return np.minimum(std, max_mm, out=std)
 
 
 class _cached:
@@ -384,7 +396,7 @@ def straighten_band(
     s = np.arange(s_start_mm, s_end_mm + 0.5 * ds, ds)
     widths = np.asarray(half_width(s), dtype=np.float64)
     y_max = float(widths.max()) + context_mm
-    n_half = int(np.ceil(y_max / step_mm))
+    n_half = math.ceil(y_max / step_mm)
     y = np.arange(-n_half, n_half + 1) * step_mm
     sr, sc = geometry.pixel_spacing
     last_c, last_r = geometry.columns - 1, geometry.rows - 1

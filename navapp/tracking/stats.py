@@ -22,6 +22,15 @@ _SORT_COLUMNS_BELOW = 256
 _SORT_PERCENTILES_BELOW = 1 << 20
 
 
+def _sorted_copy(a: np.ndarray, values) -> np.ndarray:
+    """``a`` (1-D, from ``np.asarray(values).ravel()``) sorted, ``values`` untouched:
+    sorted in place when the ravel already made a copy of its own (a strided view)."""
+    if a.base is not None or a is values:
+        a = a.copy()
+    a.sort()  # np.sort without its wrapper
+    return a
+
+
 def percentile(values: np.ndarray, q: float) -> float:
     """:func:`percentiles` of one ``q`` as a float (no (1,) array around it)."""
     a = np.asarray(values).ravel()
@@ -32,8 +41,7 @@ def percentile(values: np.ndarray, q: float) -> float:
     if n <= 64:
         part = sorted(a.tolist())
     else:
-        part = a.copy()
-        part.sort()
+        part = _sorted_copy(a, values)
     pos = float(q) * last / 100.0
     lo = min(int(pos), last)
     t = pos - lo
@@ -60,8 +68,7 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
         # a Python sort beats np.partition's call overhead on a few dozen values
         part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
-        part = a.copy()
-        part.sort()  # np.sort without its wrapper
+        part = _sorted_copy(a, values)
     else:
         kth = set()
         for q in qs:

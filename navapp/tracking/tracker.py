@@ -914,8 +914,11 @@ class NeedleTracker:
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
-        inl_s = fit.s[fit.inliers]
-        if float(inl_s.max() - inl_s.min()) < c.min_length_mm:
+        extent = fit.inlier_extent
+        if extent is None:
+            inl_s = fit.s[fit.inliers]
+            extent = float(inl_s.max() - inl_s.min())
+        if extent < c.min_length_mm:
             return None
         cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
         return Detection(
