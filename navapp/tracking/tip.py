@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
@@ -236,7 +235,9 @@ def find_void_end(
     # both windows of every candidate, one copy and one sort: the rows
     # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond), cut from the
     # sliding windows of v
-    win = as_strided(v, shape=(n - width + 1, width), strides=(v.strides[0], v.strides[0]))
+    # (np.ndarray over v's buffer: as_strided's Python wrapper costs more than the rest)
+    vc = np.ascontiguousarray(v)
+    win = np.ndarray((n - width + 1, width), np.float64, vc, 0, (8, 8))
     both = np.concatenate((win[first - b : stop - b], win[first + a : stop + a]))
     both.sort(axis=1)  # NaN sort last: a row holding one ends with it
     mid = width // 2

@@ -1302,10 +1302,12 @@ def _along_lines(
     """
     r0, every = int(rows[0]), int(rows[1] - rows[0])
     dy = band.step_y
-    per_row = float(y_fit[-1] - y_fit[0]) / max(len(y_fit) - 1, 1)
+    # Python floats (the same IEEE arithmetic as numpy's scalars, with less overhead)
+    y_first, y_last, y_r0 = float(y_fit[0]), float(y_fit[-1]), float(y_fit[r0])
+    per_row = (y_last - y_first) / max(len(y_fit) - 1, 1)
     m = np.array(
         [
-            [offset_step / dy, every * per_row / dy, (y_fit[r0] + first_offset - band.y[0]) / dy],
+            [offset_step / dy, every * per_row / dy, (y_r0 + first_offset - float(band.y[0])) / dy],
             [0.0, float(every), float(r0)],
         ]
     )
