@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from navapp.tracking.stats import median_rows, percentile, percentile_columns, percentiles
+from navapp.tracking.stats import (
+    median_rows,
+    percentile,
+    percentile_columns,
+    percentile_rows_inplace,
+    percentiles,
+)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 10, 101, 2000])
@@ -62,3 +68,13 @@ def test_median_rows_propagates_nan():
 def test_percentiles_of_nothing_is_an_error():
     with pytest.raises(ValueError):
         percentiles(np.zeros(0), (50.0,))
+
+
+@pytest.mark.parametrize("n", [1, 2, 45, 64, 65, 300])
+def test_percentile_rows_inplace_is_percentile_of_each_row(n):
+    a = np.random.default_rng(n).normal(size=(9, n)).astype(np.float32)
+    expected = [percentile(row, 50.0) for row in a]
+    cols = percentile_columns(a.T, 37.0)
+    out = percentile_rows_inplace(a.astype(np.float64), 50.0)
+    assert out.tolist() == expected
+    np.testing.assert_array_equal(percentile_rows_inplace(a.T.T.copy(), 37.0), cols)

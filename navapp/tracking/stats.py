@@ -11,7 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["median_rows", "percentile", "percentile_columns", "percentiles"]
+__all__ = [
+    "median_rows",
+    "percentile",
+    "percentile_columns",
+    "percentile_rows_inplace",
+    "percentiles",
+]
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
@@ -137,6 +143,22 @@ def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
     x0 = part[lo].astype(np.float64)
     x1 = part[hi].astype(np.float64)
     # numpy's linear interpolation (monotone in t), its branch chosen once for all columns
+    t = pos - lo
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+
+
+def percentile_rows_inplace(values: np.ndarray, q: float) -> np.ndarray:
+    """The ``q``-th percentile (K,) of every row of ``values`` (K, R) (finite), float64,
+    sorting ``values`` in place (the caller's scratch array): :func:`percentile_columns`
+    of its transpose, the same values."""
+    n = values.shape[1]
+    pos = float(q) * (n - 1) / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, n - 1)
+    values.sort(axis=1)
+    x0 = values[:, lo].astype(np.float64)
+    x1 = values[:, hi].astype(np.float64)
     t = pos - lo
     d = x1 - x0
     return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t

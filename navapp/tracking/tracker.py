@@ -73,7 +73,13 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
-from navapp.tracking.stats import median_rows, percentile, percentile_columns, percentiles
+from navapp.tracking.stats import (
+    median_rows,
+    percentile,
+    percentile_columns,
+    percentile_rows_inplace,
+    percentiles,
+)
 from navapp.tracking.tip import (
     ArtifactEnd,
     find_moving_end,
@@ -902,8 +908,17 @@ class NeedleTracker:
                 return None
             nulls = nulls[:, keep]
             nulls[np.isnan(nulls)] = 0.0
-        null = percentile_columns(nulls, c.score_quantile)
-        score = percentile(prof, c.score_quantile)
+        if prof.shape[0] == nulls.shape[0]:
+            # the score and the null lines' quantiles from one sort of the (1 + K, R')
+            # rows of a scratch array (the same values as one by one)
+            rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
+            rows_q[0] = prof
+            rows_q[1:] = nulls.T
+            q_all = percentile_rows_inplace(rows_q, c.score_quantile)
+            score, null = float(q_all[0]), q_all[1:]
+        else:
+            null = percentile_columns(nulls, c.score_quantile)
+            score = percentile(prof, c.score_quantile)
         centre = percentile(null, 50.0)
         spread = max(
             1.4826 * percentile(np.abs(null - centre), 50.0),
