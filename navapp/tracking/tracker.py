@@ -703,9 +703,12 @@ class NeedleTracker:
         # first sample at or above half-way between the floor and that side's level
         left, right = prof[:, mid::-1], prof[:, mid:]
         width_lr = max(left.shape[1], right.shape[1])
-        seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
-        seg[:n, : left.shape[1]] = left
-        seg[n:, : right.shape[1]] = right
+        if left.shape[1] == right.shape[1]:
+            seg = np.concatenate((left, right), dtype=np.float64)  # one copy
+        else:
+            seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
+            seg[:n, : left.shape[1]] = left
+            seg[n:, : right.shape[1]] = right
         level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
         above = seg >= level[:, None]
         first = above.argmax(axis=1)
@@ -750,15 +753,16 @@ class NeedleTracker:
         keep = r <= max(c.edge_outlier_sigmas * sig, 0.3)
         if keep.all() or keep.sum() < 8:
             return refit
+        kept_h = None if local_h is None else local_h[:, keep]
         again = fit_arc(
-            local[keep],
+            local[keep] if kept_h is None else kept_h[:2].T,  # one gather, not two
             weights[keep],
             refit.shape,
             band_mm=c.fit_band_mm,
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             iterations=2,
-            points_h=None if local_h is None else local_h[:, keep],
+            points_h=kept_h,
         )
         return refit if again is None else again
 
@@ -789,9 +793,12 @@ class NeedleTracker:
         c = self.config
         if len(local) > c.max_voters:
             order = np.argsort(weights)[::-1][: c.max_voters]
-            local, weights = local[order], weights[order]
+            weights = weights[order]
             if local_h is not None:
                 local_h = local_h[:, order]
+                local = local_h[:2].T  # one gather, not two
+            else:
+                local = local[order]
         e_half = max(c.roi_sigmas * se, 2.0 * c.e_step_mm)
         p_half = min(
             max(c.roi_sigmas * sp, math.radians(2.0 * c.phi_step_deg)),
