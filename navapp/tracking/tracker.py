@@ -619,8 +619,7 @@ class NeedleTracker:
         flat = cand.reshape(-1).nonzero()[0]
         if len(flat) < 10:
             return None
-        rows_i = flat // cand.shape[1]
-        cols_i = flat - rows_i * cand.shape[1]
+        rows_i, cols_i = np.divmod(flat, cand.shape[1])
         if band.is_straight:
             # homogeneous rows (x, y, 1) (3, N): the Hough and the line fit use them as is
             local_h = band.to_local_h(rows_i, cols_i)
