@@ -173,7 +173,8 @@ class ArcShape:
         dist = np.hypot(rx, ry)
         ang = np.arctan2(cx * ry - cy * rx, cx * rx + cy * ry)
         s = ang / k
-        lateral = np.sign(k) * (abs(radius) - dist)
+        # sign(k) (|radius| - dist): a negation is exact, so no product is needed
+        lateral = abs(radius) - dist if k > 0 else dist - abs(radius)
         return s, lateral
 
     # --------------------------------------------------------------- in the plane

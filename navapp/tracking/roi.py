@@ -423,6 +423,11 @@ def straighten_band(
             and ends_r.max() <= last_r
         )
     band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
+    if shape.kappa != 0.0:
+        # the curve's points and tangents at the rows, computed above: the band's own
+        # (the same calls on the same inputs) instead of computing them again
+        band.__dict__["centre_plane"] = centre
+        band.__dict__["tangent_plane"] = tang
     if not all_inside and not band.inside_frame.any():
         return None
     return band
