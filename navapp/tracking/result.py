@@ -49,7 +49,7 @@ class NeedleModel:
             raise ValueError(
                 f"a {self.kind} model has {expected} parameters, got {len(self.params)}"
             )
-        object.__setattr__(self, "params", tuple(float(p) for p in self.params))
+        object.__setattr__(self, "params", tuple(map(float, self.params)))
 
 
 @dataclass(frozen=True, eq=False)
