@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from navapp.tracking.stats import percentiles
+from navapp.tracking.stats import percentile_list
 
 __all__ = [
     "DarknessLevel",
@@ -193,7 +193,7 @@ def darkness_level(
     x = np.asarray(background_samples, dtype=np.float32).ravel()
     if x.size == 0:
         return DarknessLevel(0.0, 0.0, 0.0, 0.0)
-    q1, med, q3, qq = (float(v) for v in percentiles(x, (25.0, 50.0, 75.0, quantile)))
+    q1, med, q3, qq = percentile_list(x, (25.0, 50.0, 75.0, quantile))
     sigma = (q3 - q1) / 1.349
     level = max(med + noise_factor * sigma, qq)
     return DarknessLevel(med, sigma, qq, level)

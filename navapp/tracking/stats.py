@@ -15,6 +15,7 @@ __all__ = [
     "median_rows",
     "percentile",
     "percentile_columns",
+    "percentile_list",
     "percentile_rows_inplace",
     "percentiles",
 ]
@@ -65,6 +66,11 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     Same definition as ``np.percentile(values, qs)`` (linear interpolation between
     the closest ranks). ``values`` must not be empty.
     """
+    return np.array(percentile_list(values, qs))
+
+
+def percentile_list(values: np.ndarray, qs) -> list[float]:
+    """:func:`percentiles` as a list of floats (no array around them)."""
     a = np.asarray(values).ravel()
     n = a.size
     if n == 0:
@@ -93,7 +99,7 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
         x1 = float(part[min(lo + 1, last)])
         d = x1 - x0
         out.append(x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t)
-    return np.array(out)
+    return out
 
 
 def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:

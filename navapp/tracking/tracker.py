@@ -77,8 +77,8 @@ from navapp.tracking.stats import (
     median_rows,
     percentile,
     percentile_columns,
+    percentile_list,
     percentile_rows_inplace,
-    percentiles,
 )
 from navapp.tracking.tip import (
     ArtifactEnd,
@@ -327,6 +327,8 @@ class NeedleTracker:
         self._entry_starts: list[float] = []
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
+        # the tip band's column offsets (mm) per (half count, step), read only
+        self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
         # (before the image end's confirmation; after it, to check doubtful ends)
         self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
@@ -591,7 +593,7 @@ class NeedleTracker:
             return None
         pixels = np.ascontiguousarray(frame.pixels, dtype=np.float32)
         strip = band.sample(pixels)
-        floor, top = (float(v) for v in percentiles(strip[::3, ::3], (1.0, 99.0)))
+        floor, top = percentile_list(strip[::3, ::3], (1.0, 99.0))
         k = max(1, round(c.valley_offset_mm / step))
         response = valley_darkness(
             strip,
@@ -689,7 +691,7 @@ class NeedleTracker:
             # the test below needs contrast > (a positive fraction of the span >= 0):
             # already fewer than 8 rows pass contrast > 0 (exact, without the span)
             return None
-        p1, p99 = percentiles(prof, (1.0, 99.0))
+        p1, p99 = percentile_list(prof, (1.0, 99.0))
         span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
         if ok.sum() < 8:
@@ -980,7 +982,10 @@ class NeedleTracker:
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
             # the same interpolation across its columns as sample_across
-            y = np.arange(-n_half, n_half + 1) * step
+            y = self._tip_columns.get((n_half, step))
+            if y is None:  # the same columns every frame of a plane: built once
+                y = np.arange(-n_half, n_half + 1) * step
+                self._tip_columns[(n_half, step)] = y
             tip_band = StraightBand(
                 band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
             )
