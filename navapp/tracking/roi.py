@@ -163,7 +163,10 @@ class StraightBand:
     def _pixel_affine(self) -> np.ndarray:
         """(2, 3) frame pixel (column, row) of strip (column, row) indices, straight bands."""
         sr, sc = self.geometry.pixel_spacing
-        u0, v0, tu, tv = self.shape.pose_plane(self.reference, float(self.s[0]))
+        pose = self.__dict__.get("_pose_first")  # straighten_band's, when it made the band
+        if pose is None:
+            pose = self.shape.pose_plane(self.reference, float(self.s[0]))
+        u0, v0, tu, tv = pose
         dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
         return np.array(
             [
@@ -206,7 +209,8 @@ class StraightBand:
 
     def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
         """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
-        mask = self._abs_y[None, :] <= (self.half_width + extra_mm)[:, None]
+        hw = self.half_width if extra_mm == 0.0 else self.half_width + extra_mm
+        mask = self._abs_y[None, :] <= hw[:, None]
         return mask if self.all_inside else mask & self.inside_frame
 
     def outside_mask(self, extra_mm: float, every: int = 1) -> np.ndarray:
@@ -401,11 +405,14 @@ def straighten_band(
     sr, sc = geometry.pixel_spacing
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
     y0, y1 = float(y[0]), float(y[-1])
+    pose_first = None
     if shape.kappa == 0.0:
         # a straight band is a parallelogram: its four corners bound it
         all_inside = True
         for s_row in (float(s[0]), float(s[-1])):
-            u, v, tu, tv = shape.pose_plane(reference, s_row)
+            u, v, tu, tv = pose = shape.pose_plane(reference, s_row)
+            if pose_first is None:
+                pose_first = pose  # the first row's pose, for the band's pixel affine
             for y_end in (y0, y1):
                 col, row = (u - y_end * tv) / sc, (v + y_end * tu) / sr
                 all_inside &= 0 <= col <= last_c and 0 <= row <= last_r
@@ -423,6 +430,8 @@ def straighten_band(
             and ends_r.max() <= last_r
         )
     band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
+    if pose_first is not None:
+        band.__dict__["_pose_first"] = pose_first  # the same call's result, kept
     if shape.kappa != 0.0:
         # the curve's points and tangents at the rows, computed above: the band's own
         # (the same calls on the same inputs) instead of computing them again
