@@ -24,6 +24,9 @@ __all__ = [
 _SORT_BELOW = 16
 #: percentile_columns of at most this many rows sorts the columns (same result)
 _SORT_COLUMNS_BELOW = 256
+#: percentiles of at most this many values sort a Python list (faster than numpy's
+#: sort only below ~16 values, measured)
+_PYTHON_SORT_BELOW = 16
 #: percentiles of at most this many values sort them: numpy's (SIMD) sort is faster
 #: than a multi-kth np.partition at every size measured here (3k..50k values: 4-8x)
 _SORT_PERCENTILES_BELOW = 1 << 20
@@ -45,7 +48,7 @@ def percentile(values: np.ndarray, q: float) -> float:
     if n == 0 or n > _SORT_PERCENTILES_BELOW:
         return float(percentiles(a, (q,))[0])
     last = n - 1
-    if n <= 64:
+    if n <= _PYTHON_SORT_BELOW:
         part = sorted(a.tolist())
     else:
         part = _sorted_copy(a, values)
@@ -76,8 +79,8 @@ def percentile_list(values: np.ndarray, qs) -> list[float]:
     if n == 0:
         raise ValueError("percentiles of an empty array")
     last = n - 1
-    if n <= 64:
-        # a Python sort beats np.partition's call overhead on a few dozen values
+    if n <= _PYTHON_SORT_BELOW:
+        # a Python sort beats numpy's call overhead on a dozen values
         part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
         part = _sorted_copy(a, values)
