@@ -53,6 +53,17 @@ class Reference:
     point: np.ndarray
     tangent: np.ndarray
 
+    def __post_init__(self) -> None:
+        # (px, py, tx, ty) as floats, for the scalar formulas (pose_plane, to_model)
+        # that would otherwise index the arrays on every call
+        floats = (
+            float(self.point[0]),
+            float(self.point[1]),
+            float(self.tangent[0]),
+            float(self.tangent[1]),
+        )
+        object.__setattr__(self, "_floats", floats)
+
     @property
     def normal(self) -> np.ndarray:
         """(2,) left normal of :attr:`tangent`."""
@@ -106,7 +117,8 @@ class ArcShape:
 
     @classmethod
     def from_vector(cls, x) -> ArcShape:
-        return cls(float(x[0]), float(x[1]), float(x[2]))
+        e, phi, kappa = (x.tolist() if isinstance(x, np.ndarray) else x)[:3]
+        return cls(float(e), float(phi), float(kappa))
 
     # ---------------------------------------------------------- in reference frame
     def start_local(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -199,8 +211,7 @@ class ArcShape:
             b = 2.0 * h * h / k
             x, y = a * c - b * sn, e + a * sn + b * c
             lx, ly = math.cos(phi + k * s), math.sin(phi + k * s)
-        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
-        px, py = float(ref.point[0]), float(ref.point[1])
+        px, py, tx, ty = ref._floats
         return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
 
     def tangents_plane(self, ref: Reference, s) -> np.ndarray:
@@ -221,10 +232,10 @@ class ArcShape:
         if kind == "line":
             # the points at arc lengths 0 and 10 mm, in pixels (scalar arithmetic)
             c, sn = math.cos(self.phi), math.sin(self.phi)
-            tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+            px, py, tx, ty = ref._floats
             sr, sc = geometry.pixel_spacing
-            u0 = float(ref.point[0]) - self.e * ty
-            v0 = float(ref.point[1]) + self.e * tx
+            u0 = px - self.e * ty
+            v0 = py + self.e * tx
             du = 10.0 * (c * tx - sn * ty)
             dv = 10.0 * (c * ty + sn * tx)
             p1 = (u0 / sc, v0 / sr)
@@ -235,8 +246,7 @@ class ArcShape:
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
         t0, t1 = float(np.cos(self.phi)), float(np.sin(self.phi))
         cx, cy = 0.0 + (-t1) / k, self.e + t0 / k  # p0 + n / k, n = (-t1, t0)
-        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
-        px, py = float(ref.point[0]), float(ref.point[1])
+        px, py, tx, ty = ref._floats
         u = px + cx * tx - cy * ty
         v = py + cx * ty + cy * tx
         sr, sc = geometry.pixel_spacing
