@@ -420,7 +420,7 @@ class NeedleTracker:
 
         detection = None
         if prior.visible_in_plane:
-            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
+            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + float(x_pred[_B]))
 
         accepted = False
         if detection is not None:
@@ -436,13 +436,13 @@ class NeedleTracker:
 
         # tip along the (updated) model
         shape = ArcShape.from_vector(f.x[:3])
-        fused_arc = s_kin + f.x[_B]
+        fused_arc = s_kin + float(f.x[_B])
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
             if self.config.entry_start and not self._entry_done and not self._end_confirmed:
                 self._use_entry_start(detection, prior)
-            end = self._artifact_end(detection, s_kin + f.x[_B], s_kin, prior)
+            end = self._artifact_end(detection, s_kin + float(f.x[_B]), s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
             fused_arc, source = self._fuse_end(end, s_kin)
