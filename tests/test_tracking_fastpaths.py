@@ -102,3 +102,16 @@ def test_straight_band_homogeneous_local_coordinates_match_to_local():
     expected = np.column_stack([centre[:, 0] - yy * tang[:, 1], centre[:, 1] + yy * tang[:, 0]])
     np.testing.assert_allclose(h[:2].T, expected, atol=1e-12)
     np.testing.assert_allclose(band.to_local(rows, cols), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("fit_kappa", [False, True])
+def test_fit_without_weights_is_the_fit_with_unit_weights(fit_kappa):
+    pts, _ = _noisy_line(11)
+    ones = np.ones(len(pts))
+    start = ArcShape(1.0, math.radians(3.0), 0.0)
+    a = fit_arc(pts, ones, start, band_mm=2.5, fit_kappa=fit_kappa, iterations=2)
+    b = fit_arc(pts, None, start, band_mm=2.5, fit_kappa=fit_kappa, iterations=2)
+    assert (a.inliers == b.inliers).all()
+    assert (b.shape.e, b.shape.phi, b.shape.kappa) == (a.shape.e, a.shape.phi, a.shape.kappa)
+    np.testing.assert_array_equal(b.covariance, a.covariance)
+    assert b.rms == a.rms

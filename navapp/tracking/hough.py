@@ -357,7 +357,7 @@ class ArcFit:
 
 def fit_arc(
     local_points: np.ndarray,
-    weights: np.ndarray,
+    weights: np.ndarray | None,
     initial: ArcShape,
     *,
     band_mm: float,
@@ -377,17 +377,28 @@ def fit_arc(
     to one independent sample per ``correlation_mm`` of covered length, so a wide,
     blurred artifact is not mistaken for thousands of independent measurements.
     ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
-    has them (the straight line fit works on those).
+    has them (the straight line fit works on those). ``weights`` None: one each.
     """
     q = np.asarray(local_points, dtype=np.float64)
-    w_all = np.asarray(weights, dtype=np.float64)
+    unit = weights is None
+    w_all = np.ones(len(q)) if unit else np.asarray(weights, dtype=np.float64)
     shape = initial
     n_par = 3 if fit_kappa else 2
     lo_s, hi_s = s_range
     bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
     if n_par == 2 and initial.kappa == 0.0:
         return _fit_line(
-            q, w_all, initial, band_mm, correlation_mm, lo_s, hi_s, bounded, iterations, points_h
+            q,
+            w_all,
+            initial,
+            band_mm,
+            correlation_mm,
+            lo_s,
+            hi_s,
+            bounded,
+            iterations,
+            points_h,
+            unit,
         )
 
     def inliers(shape: ArcShape, band: float):
@@ -449,6 +460,7 @@ def _fit_line(
     bounded: bool,
     iterations: int,
     points_h: np.ndarray | None = None,
+    unit_weights: bool = False,
 ) -> ArcFit | None:
     """:func:`fit_arc` of a straight line (kappa 0 and held fixed), the same steps with
     fewer array passes: the points as homogeneous rows ``(x, y, 1)`` (3, N), so one
@@ -494,7 +506,7 @@ def _fit_line(
         g, s, lat, inl = inliers(shape, band)
         if int(np.count_nonzero(inl)) < 6:
             return None
-        m = moments(g, w_all * inl).tolist()
+        m = moments(g, inl if unit_weights else w_all * inl).tolist()
         m1 = m[0][2]
         delta = _solve_small((m[2][2], m1, m1, m[0][0]), (m[1][2], m[0][1]))
         if delta is None:
@@ -505,7 +517,7 @@ def _fit_line(
     g, s, lat, inl = inliers(shape, 0.5 * band_mm)
     if int(np.count_nonzero(inl)) < 6:
         return None
-    m = moments(g, w_all * inl).tolist()
+    m = moments(g, inl if unit_weights else w_all * inl).tolist()
     wsum = m[2][2]
     if wsum <= 0:
         return None

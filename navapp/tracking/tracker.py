@@ -733,7 +733,7 @@ class NeedleTracker:
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
         local_h = band.to_local_h(rows_idx[good], cols) if band.is_straight else None
         local = local_h[:2].T if local_h is not None else band.to_local(rows_idx[good], cols)
-        weights = np.ones(int(good.sum()))
+        weights = None  # one each (the line fit then skips multiplying by ones)
         refit = fit_arc(
             local,
             weights,
@@ -757,7 +757,7 @@ class NeedleTracker:
         kept_h = None if local_h is None else local_h[:, keep]
         again = fit_arc(
             local[keep] if kept_h is None else kept_h[:2].T,  # one gather, not two
-            weights[keep],
+            None,
             refit.shape,
             band_mm=c.fit_band_mm,
             fit_kappa=self.curved,
