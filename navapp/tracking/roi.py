@@ -190,12 +190,11 @@ class StraightBand:
         # float32 from the start (the maps are float32 for cv2.remap anyway); the left
         # normal is (-tangent_v, tangent_u)
         y32 = self.y.astype(np.float32)[None, :]
-        cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(
-            np.float32
-        )
-        rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(
-            np.float32
-        )
+        # y * (per-row step) + per-row start, in place (float32 sums commute exactly)
+        cols = y32 * (-tang[:, 1:2] / sc).astype(np.float32)
+        cols += (centre[:, 0:1] / sc).astype(np.float32)
+        rows = y32 * (tang[:, 0:1] / sr).astype(np.float32)
+        rows += (centre[:, 1:2] / sr).astype(np.float32)
         return cols, rows
 
     @_cached
