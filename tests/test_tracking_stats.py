@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from navapp.tracking.stats import median_rows, percentile_columns, percentiles
+from navapp.tracking.stats import (
+    median_rows,
+    percentile,
+    percentile_columns,
+    percentile_rows_inplace,
+    percentiles,
+)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 10, 101, 2000])
@@ -33,6 +39,25 @@ def test_median_rows_and_percentile_columns_match_numpy(k):
     np.testing.assert_allclose(percentile_columns(a, 37.0), np.percentile(a, 37.0, axis=0))
 
 
+@pytest.mark.parametrize("rows", [1, 2, 45, 256, 257, 600])
+def test_percentile_columns_sorted_and_partitioned_match_numpy(rows):
+    # up to 256 rows the columns are sorted, above partitioned: both as np.percentile
+    a = np.random.default_rng(rows).normal(size=(rows, 8))
+    for q in (0.0, 37.0, 50.0, 95.0, 100.0):
+        np.testing.assert_allclose(percentile_columns(a, q), np.percentile(a, q, axis=0))
+    np.testing.assert_allclose(
+        percentile_columns(a[:, 3:], 50.0), np.percentile(a[:, 3:], 50.0, axis=0)
+    )
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 64, 65, 5000])
+def test_percentile_is_percentiles_of_one_q(n):
+    x = np.random.default_rng(n).normal(size=n).astype(np.float32)
+    for q in (0.0, 1.0, 37.0, 50.0, 99.0, 100.0):
+        assert percentile(x, q) == percentiles(x, (q,))[0]
+        assert percentile(x, q) == pytest.approx(np.percentile(x.astype(np.float64), q))
+
+
 def test_median_rows_propagates_nan():
     a = np.arange(12.0).reshape(3, 4)
     a[1, 2] = np.nan
@@ -43,3 +68,13 @@ def test_median_rows_propagates_nan():
 def test_percentiles_of_nothing_is_an_error():
     with pytest.raises(ValueError):
         percentiles(np.zeros(0), (50.0,))
+
+
+@pytest.mark.parametrize("n", [1, 2, 45, 64, 65, 300])
+def test_percentile_rows_inplace_is_percentile_of_each_row(n):
+    a = np.random.default_rng(n).normal(size=(9, n)).astype(np.float32)
+    expected = [percentile(row, 50.0) for row in a]
+    cols = percentile_columns(a.T, 37.0)
+    out = percentile_rows_inplace(a.astype(np.float64), 50.0)
+    assert out.tolist() == expected
+    np.testing.assert_array_equal(percentile_rows_inplace(a.T.T.copy(), 37.0), cols)

@@ -53,6 +53,17 @@ class Reference:
     point: np.ndarray
     tangent: np.ndarray
 
+    def __post_init__(self) -> None:
+        # (px, py, tx, ty) as floats, for the scalar formulas (pose_plane, to_model)
+        # that would otherwise index the arrays on every call
+        floats = (
+            float(self.point[0]),
+            float(self.point[1]),
+            float(self.tangent[0]),
+            float(self.tangent[1]),
+        )
+        object.__setattr__(self, "_floats", floats)
+
     @property
     def normal(self) -> np.ndarray:
         """(2,) left normal of :attr:`tangent`."""
@@ -106,7 +117,8 @@ class ArcShape:
 
     @classmethod
     def from_vector(cls, x) -> ArcShape:
-        return cls(float(x[0]), float(x[1]), float(x[2]))
+        e, phi, kappa = (x.tolist() if isinstance(x, np.ndarray) else x)[:3]
+        return cls(float(e), float(phi), float(kappa))
 
     # ---------------------------------------------------------- in reference frame
     def start_local(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,7 +175,7 @@ class ArcShape:
         dy = q[:, 1] - self.e
         along = dx * c + dy * sn
         across = dy * c - dx * sn
-        extent = float(np.max(np.abs(along), initial=0.0))
+        extent = float(np.abs(along).max()) if along.size else 0.0
         if abs(k) * extent < 1e-6:
             # second-order correction keeps tiny curvatures consistent with the arc
             return along, across - 0.5 * k * along * along
@@ -173,7 +185,8 @@ class ArcShape:
         dist = np.hypot(rx, ry)
         ang = np.arctan2(cx * ry - cy * rx, cx * rx + cy * ry)
         s = ang / k
-        lateral = np.sign(k) * (abs(radius) - dist)
+        # sign(k) (|radius| - dist): a negation is exact, so no product is needed
+        lateral = abs(radius) - dist if k > 0 else dist - abs(radius)
         return s, lateral
 
     # --------------------------------------------------------------- in the plane
@@ -198,8 +211,7 @@ class ArcShape:
             b = 2.0 * h * h / k
             x, y = a * c - b * sn, e + a * sn + b * c
             lx, ly = math.cos(phi + k * s), math.sin(phi + k * s)
-        tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
-        px, py = float(ref.point[0]), float(ref.point[1])
+        px, py, tx, ty = ref._floats
         return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
 
     def tangents_plane(self, ref: Reference, s) -> np.ndarray:
@@ -220,21 +232,26 @@ class ArcShape:
         if kind == "line":
             # the points at arc lengths 0 and 10 mm, in pixels (scalar arithmetic)
             c, sn = math.cos(self.phi), math.sin(self.phi)
-            tx, ty = float(ref.tangent[0]), float(ref.tangent[1])
+            px, py, tx, ty = ref._floats
             sr, sc = geometry.pixel_spacing
-            u0 = float(ref.point[0]) - self.e * ty
-            v0 = float(ref.point[1]) + self.e * tx
+            u0 = px - self.e * ty
+            v0 = py + self.e * tx
             du = 10.0 * (c * tx - sn * ty)
             dv = 10.0 * (c * ty + sn * tx)
             p1 = (u0 / sc, v0 / sr)
             p2 = ((u0 + du) / sc, (v0 + dv) / sr)
             return NeedleModel("line", line_normal_form(p1, p2))
-        p0, _t, n = self.start_local()
+        # start_local, ref.to_plane and geometry.plane_to_pixel of the centre, in
+        # scalars (the same operations in the same order)
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
-        centre_local = p0 + n / k
-        centre_px = geometry.plane_to_pixel(ref.to_plane(centre_local))[0]
-        spacing = 0.5 * (geometry.pixel_spacing[0] + geometry.pixel_spacing[1])
-        return NeedleModel("arc", (centre_px[0], centre_px[1], abs(1.0 / k) / spacing))
+        t0, t1 = float(np.cos(self.phi)), float(np.sin(self.phi))
+        cx, cy = 0.0 + (-t1) / k, self.e + t0 / k  # p0 + n / k, n = (-t1, t0)
+        px, py, tx, ty = ref._floats
+        u = px + cx * tx - cy * ty
+        v = py + cx * ty + cy * tx
+        sr, sc = geometry.pixel_spacing
+        spacing = 0.5 * (sr + sc)
+        return NeedleModel("arc", (u / sc, v / sr, abs(1.0 / k) / spacing))
 
 
 def line_normal_form(p1, p2) -> tuple[float, float]:

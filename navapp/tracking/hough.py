@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navapp.tracking.curve import ArcShape
+from navapp.tracking.smallmath import inverse_3x3, solve_3x3
 
 __all__ = [
     "ArcFit",
@@ -51,9 +52,14 @@ def _parabolic_offset(left: float, centre: float, right: float) -> float:
 
 def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], float]:
     """Index of the accumulator's maximum, its sub-bin refinement per axis, and its value."""
-    flat_i = int(np.argmax(acc))
-    idx = np.unravel_index(flat_i, acc.shape)
     flat = acc.reshape(-1)
+    flat_i = int(flat.argmax())
+    idx = []
+    rest = flat_i
+    for n in reversed(acc.shape):  # np.unravel_index without its overhead
+        rest, i = divmod(rest, n)
+        idx.append(i)
+    idx.reverse()
     centre = float(flat[flat_i])
     refined = []
     stride = 1
@@ -109,35 +115,50 @@ def hough_lines_bounded(
     dtheta: float = np.radians(15.0),
     rho_step: float = 1.0,
     theta_step: float = np.radians(1.0),
+    *,
+    points_h: np.ndarray | None = None,
 ) -> LinePeak | None:
     """Standard Hough Transform over ``rho0 +- drho`` x ``theta0 +- dtheta`` only.
 
     ``points`` (N, 2) as (x, y); ``weights`` (N,) votes per point (None: 1 each).
     Angles in radians. Returns None when no point votes inside the window.
+    ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
+    has them (the window's offset then rides in the one product).
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.shape[0] == 0:
         return None
     w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
-    n_theta = 2 * int(np.ceil(dtheta / theta_step)) + 1
-    thetas = theta0 + (np.arange(n_theta) - n_theta // 2) * theta_step
-    n_rho = 2 * int(np.ceil(drho / rho_step)) + 1
+    n_theta = 2 * math.ceil(dtheta / theta_step) + 1
+    half_t = n_theta // 2
+    thetas = np.arange(-half_t, half_t + 1) * theta_step
+    thetas += theta0
+    n_rho = 2 * math.ceil(drho / rho_step) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
     # rho bin of every point for every theta, (N, T): one matrix product
-    trig = np.vstack([np.cos(thetas), np.sin(thetas)]) * (1.0 / rho_step)
-    q = pts @ trig
-    q -= rho_min / rho_step
+    trig = np.empty((3, n_theta))
+    np.cos(thetas, out=trig[0])
+    np.sin(thetas, out=trig[1])
+    trig[:2] *= 1.0 / rho_step
+    trig[2] = -rho_min / rho_step
+    if points_h is not None:
+        q = points_h.T @ trig  # (x, y, 1) . (cos, sin, -rho_min) / rho_step
+    else:
+        q = pts @ trig[:2]
+        q -= rho_min / rho_step
     np.rint(q, out=q)
-    if not ((q >= 0) & (q <= n_rho - 1)).any():
-        return None
-    # votes outside the window land in two dump rows (index 0 and n_rho + 1)
-    np.clip(q, -1, n_rho, out=q)
-    ri = q.astype(np.intp)
-    ri += 1
-    ri *= n_theta
-    ri += np.arange(n_theta)
-    full = np.bincount(ri.ravel(), weights=np.repeat(w, n_theta), minlength=(n_rho + 2) * n_theta)
+    # votes outside the window land in two dump rows (index 0 and n_rho + 1): the
+    # flat bin (row + 1) * n_theta + column, in float (exact small integers)
+    q.clip(-1.0, float(n_rho), out=q)  # the method: np.clip's dispatch costs more here
+    q *= n_theta
+    q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
+    ri = q.astype(np.intp).ravel()
+    full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
     acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
+    if not acc.any() and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
+        # no point inside the window (an all-zero accumulator can also come from
+        # zero weights: only the rows tell)
+        return None
     r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
@@ -248,26 +269,44 @@ def hough_tangent_arcs(
     phis = np.arange(phi_range[0], phi_range[1] + 0.5 * phi_step, phi_step)
     n_k = int(np.floor((kappa_range[1] - kappa_range[0]) / kappa_step + 1e-9)) + 1
     n_e, n_p = len(es), len(phis)
-    # kappa = 2 (d . n) / |d|^2 with d = q - (0, e), n = (-sin phi, cos phi)
-    dx = q[:, 0][:, None, None]  # (N, 1, 1)
-    dy = q[:, 1][:, None, None] - es[None, :, None]  # (N, E, 1)
-    r2 = dx * dx + dy * dy
-    dn = -dx * np.sin(phis)[None, None, :] + dy * np.cos(phis)[None, None, :]  # (N, E, P)
+    # kappa = 2 (d . n) / |d|^2 with d = q - (0, e), n = (-sin phi, cos phi);
+    # (E, P, N): the points innermost, so every broadcast runs long inner loops
+    dx = q[:, 0]  # (N,)
+    dy = q[:, 1][None, :] - es[:, None]  # (E, N)
+    r2 = (dx * dx + dy * dy)[:, None, :]  # (E, 1, N)
+    dn = (-dx)[None, None, :] * np.sin(phis)[None, :, None] + dy[:, None, :] * np.cos(phis)[
+        None, :, None
+    ]  # (E, P, N)
     with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = 2.0 * dn / r2
-    ki = np.floor((kappa - kappa_range[0]) / kappa_step + 0.5)
-    ok = (ki >= 0) & (ki < n_k) & (r2 >= min_distance**2) & np.isfinite(kappa)
-    if not ok.any():
-        return None
-    flat = (
-        (np.arange(n_e)[None, :, None] * n_p + np.arange(n_p)[None, None, :]) * n_k
-        + ki.astype(np.int64)
-    )[ok]
-    votes = np.broadcast_to(w[:, None, None], kappa.shape)[ok]
-    acc = np.bincount(flat, weights=votes, minlength=n_e * n_p * n_k).reshape(n_e, n_p, n_k)
+        dn *= 2.0
+        dn /= r2
+    kappa = dn
+    near = r2 >= min_distance**2  # (E, 1, N)
+    if not (min_distance > 0 and math.isfinite(float(q.sum()))):
+        # (finite points at least min_distance > 0 from the start have a finite kappa)
+        near = near & np.isfinite(kappa)
+    kappa -= kappa_range[0]
+    kappa /= kappa_step
+    kappa += 0.5
+    ki = np.floor(kappa, out=kappa)
+    # votes outside the kappa range, or too near the start, go to two dump columns;
+    # every bin sums its votes in the points' order, as a compacted list would
+    ki = np.where(near, ki, -1.0)
+    ki.clip(-1.0, float(n_k), out=ki)
+    nk2 = n_k + 2
+    ki += ((np.arange(n_e)[:, None] * n_p + np.arange(n_p)[None, :]) * nk2 + 1.0)[:, :, None]
+    flat = ki.astype(np.intp).ravel()
+    votes = np.broadcast_to(w, ki.shape).ravel()
+    full = np.bincount(flat, weights=votes, minlength=n_e * n_p * nk2)
+    acc = full.reshape(n_e, n_p, nk2)[:, :, 1:-1]
+    if not acc.any():
+        col = flat % nk2  # all-zero votes: only the columns tell whether any fell inside
+        if not ((col >= 1) & (col <= n_k)).any():
+            return None
+    acc = np.ascontiguousarray(acc)
     if ellipse is not None:
         centre, cov, d2_max = ellipse
-        a = np.linalg.inv(cov)
+        a = inverse_3x3(cov)
         ge = (es - centre[0])[:, None, None]
         gp = (phis - centre[1])[None, :, None]
         gk = (kappa_range[0] + np.arange(n_k) * kappa_step - centre[2])[None, None, :]
@@ -304,6 +343,7 @@ class ArcFit:
         inliers: (N,) bool mask into the points given.
         s: (N,) arc length (mm) of every point given along the refined shape.
         lateral: (N,) signed lateral distance (mm) of every point from the refined shape.
+        inlier_extent: ``s[inliers].max() - s[inliers].min()`` (mm), the covered length.
     """
 
     shape: ArcShape
@@ -312,11 +352,12 @@ class ArcFit:
     inliers: np.ndarray
     s: np.ndarray
     lateral: np.ndarray
+    inlier_extent: float | None = None
 
 
 def fit_arc(
     local_points: np.ndarray,
-    weights: np.ndarray,
+    weights: np.ndarray | None,
     initial: ArcShape,
     *,
     band_mm: float,
@@ -324,6 +365,7 @@ def fit_arc(
     correlation_mm: float = 1.0,
     s_range: tuple[float, float] = (-np.inf, np.inf),
     iterations: int = 3,
+    points_h: np.ndarray | None = None,
 ) -> ArcFit | None:
     """Gauss-Newton refit of ``initial`` on points within ``band_mm`` of the current shape.
 
@@ -334,13 +376,30 @@ def fit_arc(
     blur), used to scale the covariance: ``rms^2 (J^T W J)^-1`` with ``W`` normalised
     to one independent sample per ``correlation_mm`` of covered length, so a wide,
     blurred artifact is not mistaken for thousands of independent measurements.
+    ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
+    has them (the straight line fit works on those). ``weights`` None: one each.
     """
     q = np.asarray(local_points, dtype=np.float64)
-    w_all = np.asarray(weights, dtype=np.float64)
+    unit = weights is None
+    w_all = np.ones(len(q)) if unit else np.asarray(weights, dtype=np.float64)
     shape = initial
     n_par = 3 if fit_kappa else 2
     lo_s, hi_s = s_range
     bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
+    if n_par == 2 and initial.kappa == 0.0:
+        return _fit_line(
+            q,
+            w_all,
+            initial,
+            band_mm,
+            correlation_mm,
+            lo_s,
+            hi_s,
+            bounded,
+            iterations,
+            points_h,
+            unit,
+        )
 
     def inliers(shape: ArcShape, band: float):
         s, lat = shape.coordinates_local(q)
@@ -378,7 +437,8 @@ def fit_arc(
     if wsum <= 0:
         return None
     rms = math.sqrt(float((wi * yi) @ yi) / wsum)
-    covered = max(float(si.max() - si.min()), correlation_mm)
+    extent = float(si.max() - si.min())
+    covered = max(extent, correlation_mm)
     n_independent = covered / correlation_mm
     jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
     cov = np.zeros((3, 3))
@@ -386,13 +446,100 @@ def fit_arc(
     if inv is None:
         return None
     cov[:n_par, :n_par] = rms * rms * inv
-    return ArcFit(shape, cov, rms, inl, s, lat)
+    return ArcFit(shape, cov, rms, inl, s, lat, extent)
+
+
+def _fit_line(
+    q: np.ndarray,
+    w_all: np.ndarray,
+    shape: ArcShape,
+    band_mm: float,
+    correlation_mm: float,
+    lo_s: float,
+    hi_s: float,
+    bounded: bool,
+    iterations: int,
+    points_h: np.ndarray | None = None,
+    unit_weights: bool = False,
+) -> ArcFit | None:
+    """:func:`fit_arc` of a straight line (kappa 0 and held fixed), the same steps with
+    fewer array passes: the points as homogeneous rows ``(x, y, 1)`` (3, N), so one
+    product gives the arc length, the lateral offset and a row of ones, (3, N), and one
+    more all the weighted moments of the normal equations (equal up to float rounding).
+    """
+    if points_h is not None:
+        q3 = points_h
+    else:
+        q3 = np.ones((3, len(q)))
+        q3[:2] = q.T
+
+    two_sided = bounded and math.isfinite(lo_s) and math.isfinite(hi_s)
+    mid_s, half_s = 0.5 * (lo_s + hi_s), 0.5 * (hi_s - lo_s)
+
+    def inliers(shape: ArcShape, band: float):
+        c, sn = math.cos(shape.phi), math.sin(shape.phi)
+        e = shape.e
+        # (s, lateral, 1) of every point: the rotation of coordinates_local, then the
+        # start point's offsets; with an s range, a fourth row s - its middle, so one
+        # |.| <= limit test covers the band and the range
+        rows = [[c, sn, -e * sn], [-sn, c, -e * c], [0.0, 0.0, 1.0]]
+        if two_sided:
+            rows.append([c, sn, -e * sn - mid_s])
+        g = np.array(rows) @ q3
+        s, lat = g[0], g[1]
+        if two_sided:
+            inl = np.abs(g[1::2]) <= np.array([[band], [half_s]])
+            inl = inl[0] & inl[1]
+            return g[:3], s, lat, inl
+        inl = np.abs(lat) <= band
+        if bounded:
+            inl &= s >= lo_s
+            inl &= s <= hi_s
+        return g, s, lat, inl
+
+    def moments(g: np.ndarray, w: np.ndarray) -> np.ndarray:
+        # (3, 3): sum w (s, lat, 1)^T (s, lat, 1)
+        return (g * w) @ g.T
+
+    for it in range(iterations):
+        band = band_mm if it == 0 else 0.5 * band_mm + 0.5 * band_mm / (it + 1)
+        g, s, lat, inl = inliers(shape, band)
+        if int(np.count_nonzero(inl)) < 6:
+            return None
+        m = moments(g, inl if unit_weights else w_all * inl).tolist()
+        m1 = m[0][2]
+        delta = _solve_small((m[2][2], m1, m1, m[0][0]), (m[1][2], m[0][1]))
+        if delta is None:
+            return None
+        shape = ArcShape(shape.e + delta[0], shape.phi + delta[1], shape.kappa)
+        if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
+            break
+    g, s, lat, inl = inliers(shape, 0.5 * band_mm)
+    if int(np.count_nonzero(inl)) < 6:
+        return None
+    m = moments(g, inl if unit_weights else w_all * inl).tolist()
+    wsum = m[2][2]
+    if wsum <= 0:
+        return None
+    rms = math.sqrt(m[1][1] / wsum)
+    si = s[inl]
+    extent = float(si.max() - si.min())
+    covered = max(extent, correlation_mm)
+    scale = (covered / correlation_mm) / wsum
+    m1 = m[0][2] * scale
+    cov = np.zeros((3, 3))
+    inv = _solve_small((wsum * scale, m1, m1, m[0][0] * scale), None)
+    if inv is None:
+        return None
+    cov[:2, :2] = rms * rms * inv
+    return ArcFit(shape, cov, rms, inl, s, lat, extent)
 
 
 def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     """``J^T W J`` (n, n) and ``J^T W y`` (n,) for ``J = (1, s, s^2 / 2)[:n_par]`` from moments.
 
-    For two parameters as tuples of floats (see :func:`_solve_small`).
+    For two parameters as tuples of floats, for three ``J^T W J`` as nested lists and
+    ``J^T W y`` as a tuple (see :func:`_solve_small`).
     """
     ws = w * s
     # ``@`` of 1-D arrays is their dot product, without np.dot's Python dispatcher
@@ -403,16 +550,24 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     wss = ws * s
     m3, m4 = float(wss @ s), float((wss * s) @ s)
     r2 = 0.5 * float(wss @ y)
-    jtj = np.array([[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]])
-    return jtj, np.array([r0, r1, r2])
+    # nested lists: _solve_small inverts them in floats (no array round trip)
+    jtj = [[m0, m1, 0.5 * m2], [m1, m2, 0.5 * m3], [0.5 * m2, 0.5 * m3, 0.25 * m4]]
+    return jtj, (r0, r1, r2)
 
 
 def _solve_small(a, b):
     """``a^-1 b`` (or ``a^-1`` when ``b`` is None) for a small symmetric matrix; None if singular.
 
-    ``a`` is an (n, n) array or, for 2x2, the tuple ``(a00, a01, a10, a11)``; a 2x2
-    solve returns a tuple of two floats, the others arrays.
+    ``a`` is an (n, n) array, for 2x2 the tuple ``(a00, a01, a10, a11)``, for 3x3 also
+    nested lists; a 2x2 or 3x3 solve returns a tuple of floats, the others arrays, an
+    inverse is an array.
     """
+    if isinstance(a, list):
+        # 3x3 as nested lists of floats (see _normal_equations)
+        try:
+            return inverse_3x3(a) if b is None else solve_3x3(a, b)
+        except np.linalg.LinAlgError:
+            return None
     if isinstance(a, tuple):
         # 2x2 as Python floats (a00, a01, a10, a11): no array round trip
         a00, a01, a10, a11 = a
@@ -429,6 +584,8 @@ def _solve_small(a, b):
         b0, b1 = float(b[0]), float(b[1])
         return ((a11 * b0 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det)
     try:
+        if a.shape == (3, 3):
+            return inverse_3x3(a) if b is None else solve_3x3(a, b)
         return np.linalg.inv(a) if b is None else np.linalg.solve(a, b)
     except np.linalg.LinAlgError:
         return None

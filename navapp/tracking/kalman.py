@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navapp.tracking.smallmath import inverse_3x3
+
 __all__ = [
     "CHI2_999",
     "GatedUpdate",
@@ -96,6 +98,7 @@ class KalmanFilter:
         n = len(self._x)
         if self._P.shape != (n, n) or self._Q.shape != (n, n):
             raise ValueError(f"P0 and Q must be {n}x{n}")
+        self._eye = np.eye(n)  # copied per update (np.eye itself costs more)
 
     @property
     def x(self) -> np.ndarray:
@@ -160,21 +163,21 @@ class KalmanFilter:
         S = P[:m, :m] + R
         y = z - x[:m]
         if m == 2:
-            a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+            a, b, c, d = S.ravel().tolist()
             det = a * d - b * c
             if not (math.isfinite(det) and det > 0.0):
                 return GatedUpdate(False, float("inf"), gate)
             s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
         else:
             try:
-                s_inv = np.linalg.inv(S)
+                s_inv = inverse_3x3(S) if m == 3 else np.linalg.inv(S)
             except np.linalg.LinAlgError:
                 return GatedUpdate(False, float("inf"), gate)
         d2 = float(y @ s_inv @ y)
         if not math.isfinite(d2) or d2 > gate:
             return GatedUpdate(False, d2, gate)
         K = pht @ s_inv
-        ikh = np.eye(len(x))
+        ikh = self._eye.copy() if len(self._eye) == len(x) else np.eye(len(x))
         ikh[:, :m] -= K
         P_new = ikh @ P @ ikh.T + K @ R @ K.T
         self._x = x + K @ y

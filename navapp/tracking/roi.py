@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import cv2
 import numpy as np
@@ -52,8 +51,42 @@ def band_half_width(
     sum ``sqrt(sigma_e^2 + (s sigma_phi)^2 + (s^2 sigma_kappa / 2)^2)`` (mm, rad, 1/mm).
     """
     s = np.maximum(np.asarray(s, dtype=np.float64), 0.0)
-    std = np.sqrt(sigma_e**2 + (s * sigma_phi) ** 2 + (0.5 * s * s * sigma_kappa) ** 2)
-    return np.minimum(base_mm + n_sigma * std, max_mm)
+    # in place, the same operations in the same order as
+    # sqrt(sigma_e^2 + (s sigma_phi)^2 + (s s sigma_kappa / 2)^2)
+    var = s * sigma_phi
+    var *= var
+    var += sigma_e**2
+    bend = 0.5 * s
+    bend *= s
+    bend *= sigma_kappa
+    bend *= bend
+    var += bend
+    std = np.sqrt(var, out=var)
+    std *= n_sigma
+    std += base_mm
+    return np.minimum(std, max_mm, out=std)
+
+
+class _cached:
+    """``functools.cached_property`` without its lock (Python 3.11 takes an RLock on
+    every first access, a few microseconds, several times per frame): the value is
+    computed once per instance and stored in its ``__dict__``, which shadows this
+    non-data descriptor from then on. Bands are not shared between threads."""
+
+    def __init__(self, func) -> None:
+        self.func = func
+        self.name = func.__name__
+        self.__doc__ = func.__doc__
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        value = self.func(obj)
+        obj.__dict__[self.name] = value
+        return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,11 +118,11 @@ class StraightBand:
     half_width: np.ndarray
     all_inside: bool = False
 
-    @property
+    @_cached
     def step_s(self) -> float:
         return float(self.s[1] - self.s[0])
 
-    @property
+    @_cached
     def step_y(self) -> float:
         return float(self.y[1] - self.y[0])
 
@@ -105,22 +138,24 @@ class StraightBand:
         """
         image = np.ascontiguousarray(image, dtype=np.float32)
         if self.is_straight:
+            # positional arguments: the binding parses them faster than keywords
             return cv2.warpAffine(
                 image,
                 self._pixel_affine,
                 (len(self.y), len(self.s)),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_REPLICATE,
+                None,
+                cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                cv2.BORDER_REPLICATE,
             )
         return cv2.remap(
             image, self.map_cols, self.map_rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
 
-    @cached_property
+    @_cached
     def centre_plane(self) -> np.ndarray:
         return self.shape.points_plane(self.reference, self.s)
 
-    @cached_property
+    @_cached
     def tangent_plane(self) -> np.ndarray:
         return self.shape.tangents_plane(self.reference, self.s)
 
@@ -128,7 +163,10 @@ class StraightBand:
     def _pixel_affine(self) -> np.ndarray:
         """(2, 3) frame pixel (column, row) of strip (column, row) indices, straight bands."""
         sr, sc = self.geometry.pixel_spacing
-        u0, v0, tu, tv = self.shape.pose_plane(self.reference, float(self.s[0]))
+        pose = self.__dict__.get("_pose_first")  # straighten_band's, when it made the band
+        if pose is None:
+            pose = self.shape.pose_plane(self.reference, float(self.s[0]))
+        u0, v0, tu, tv = pose
         dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
         return np.array(
             [
@@ -137,30 +175,29 @@ class StraightBand:
             ]
         )
 
-    @cached_property
+    @_cached
     def map_cols(self) -> np.ndarray:
         return self._maps[0]
 
-    @cached_property
+    @_cached
     def map_rows(self) -> np.ndarray:
         return self._maps[1]
 
-    @cached_property
+    @_cached
     def _maps(self) -> tuple[np.ndarray, np.ndarray]:
         sr, sc = self.geometry.pixel_spacing
         centre, tang = self.centre_plane, self.tangent_plane
         # float32 from the start (the maps are float32 for cv2.remap anyway); the left
         # normal is (-tangent_v, tangent_u)
         y32 = self.y.astype(np.float32)[None, :]
-        cols = (centre[:, 0:1] / sc).astype(np.float32) + y32 * (-tang[:, 1:2] / sc).astype(
-            np.float32
-        )
-        rows = (centre[:, 1:2] / sr).astype(np.float32) + y32 * (tang[:, 0:1] / sr).astype(
-            np.float32
-        )
+        # y * (per-row step) + per-row start, in place (float32 sums commute exactly)
+        cols = y32 * (-tang[:, 1:2] / sc).astype(np.float32)
+        cols += (centre[:, 0:1] / sc).astype(np.float32)
+        rows = y32 * (tang[:, 0:1] / sr).astype(np.float32)
+        rows += (centre[:, 1:2] / sr).astype(np.float32)
         return cols, rows
 
-    @cached_property
+    @_cached
     def inside_frame(self) -> np.ndarray:
         """(R, C) bool: the sample lies inside the frame."""
         if self.all_inside:
@@ -171,14 +208,24 @@ class StraightBand:
 
     def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
         """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
-        mask = self._abs_y[None, :] <= (self.half_width + extra_mm)[:, None]
+        hw = self.half_width if extra_mm == 0.0 else self.half_width + extra_mm
+        mask = self._abs_y[None, :] <= hw[:, None]
         return mask if self.all_inside else mask & self.inside_frame
 
-    @cached_property
+    def outside_mask(self, extra_mm: float, every: int = 1) -> np.ndarray:
+        """(R', C) bool of every ``every``-th row: outside the band widened by ``extra_mm``
+        and inside the frame (``band_mask(extra_mm)``'s complement within the frame, on
+        ``[::every]`` of its rows, without building the other rows)."""
+        mask = self._abs_y[None, :] > (self.half_width[::every] + extra_mm)[:, None]
+        if not self.all_inside:
+            mask &= self.inside_frame[::every]
+        return mask
+
+    @_cached
     def _abs_y(self) -> np.ndarray:
         return np.abs(self.y)
 
-    @cached_property
+    @_cached
     def centre_local(self) -> tuple[np.ndarray, np.ndarray]:
         """Points (R, 2) and unit tangents (R, 2) of the band's curve at the rows, reference coordinates."""
         return self.shape.points_local(self.s), self.shape.tangents_local(self.s)
@@ -186,15 +233,15 @@ class StraightBand:
     def to_local(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Reference coordinates (N, 2) mm of strip positions (fractional row, column indices)."""
         rows = np.asarray(rows)
-        y = self.y[0] + np.asarray(cols, dtype=np.float64) * self.step_y
-        out = np.empty((len(y), 2))
+        cols = np.asarray(cols)
         if self.is_straight:
-            # the line's points (s cos phi, e + s sin phi) plus y along its normal
-            c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
-            s = self.s[0] + rows.astype(np.float64) * self.step_s
-            out[:, 0] = s * c - y * sn
-            out[:, 1] = s * sn + y * c + self.shape.e
-            return out
+            return self.to_local_h(rows, cols)[:2].T  # (N, 2), a view of the (3, N) product
+        # integer indices times a float are float64 already (the same values as
+        # converting first)
+        if cols.dtype.kind not in "iu":
+            cols = cols.astype(np.float64, copy=False)
+        y = self.y[0] + cols * self.step_y
+        out = np.empty((len(y), 2))
         if rows.dtype.kind in "iu":
             centre, tang = self.centre_local
             centre, tang = centre[rows], tang[rows]
@@ -205,6 +252,28 @@ class StraightBand:
         out[:, 0] = centre[:, 0] - y * tang[:, 1]
         out[:, 1] = centre[:, 1] + y * tang[:, 0]
         return out
+
+    def to_local_h(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """:meth:`to_local` of a straight band as homogeneous rows (3, N): x, y and ones."""
+        if not self.is_straight:
+            raise ValueError("to_local_h needs a straight band")
+        # the line's points (s cos phi, e + s sin phi) plus y along its normal, with
+        # s = s0 + row ds and y = y0 + column dy: one affine map of (row, column, 1)
+        c, sn = math.cos(self.shape.phi), math.sin(self.shape.phi)
+        ds, dy = self.step_s, self.step_y
+        s0, y0 = float(self.s[0]), float(self.y[0])
+        a = np.array(
+            [
+                [ds * c, -dy * sn, s0 * c - y0 * sn],
+                [ds * sn, dy * c, s0 * sn + y0 * c + self.shape.e],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        h = np.empty((3, len(cols)))
+        h[0] = rows
+        h[1] = cols
+        h[2] = 1.0
+        return a @ h
 
     def lateral_of(self, other: ArcShape) -> np.ndarray:
         """(R,) lateral offset (mm, strip columns' axis) of ``other`` at each row's arc length.
@@ -246,7 +315,7 @@ def lateral_offset(
     """
     pts = other.points_local(s)
     d = pts - centre
-    along = np.sum(d * tangent, axis=1)
+    along = d[:, 0] * tangent[:, 0] + d[:, 1] * tangent[:, 1]  # np.sum(axis=1) of two
     across = d[:, 1] * tangent[:, 0] - d[:, 0] * tangent[:, 1]
     # slide along ``other`` by -along to come back onto the row's normal line
     t_other = other.tangents_local(s)
@@ -330,16 +399,19 @@ def straighten_band(
     s = np.arange(s_start_mm, s_end_mm + 0.5 * ds, ds)
     widths = np.asarray(half_width(s), dtype=np.float64)
     y_max = float(widths.max()) + context_mm
-    n_half = int(np.ceil(y_max / step_mm))
+    n_half = math.ceil(y_max / step_mm)
     y = np.arange(-n_half, n_half + 1) * step_mm
     sr, sc = geometry.pixel_spacing
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
     y0, y1 = float(y[0]), float(y[-1])
+    pose_first = None
     if shape.kappa == 0.0:
         # a straight band is a parallelogram: its four corners bound it
         all_inside = True
         for s_row in (float(s[0]), float(s[-1])):
-            u, v, tu, tv = shape.pose_plane(reference, s_row)
+            u, v, tu, tv = pose = shape.pose_plane(reference, s_row)
+            if pose_first is None:
+                pose_first = pose  # the first row's pose, for the band's pixel affine
             for y_end in (y0, y1):
                 col, row = (u - y_end * tv) / sc, (v + y_end * tu) / sr
                 all_inside &= 0 <= col <= last_c and 0 <= row <= last_r
@@ -357,6 +429,13 @@ def straighten_band(
             and ends_r.max() <= last_r
         )
     band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
+    if pose_first is not None:
+        band.__dict__["_pose_first"] = pose_first  # the same call's result, kept
+    if shape.kappa != 0.0:
+        # the curve's points and tangents at the rows, computed above: the band's own
+        # (the same calls on the same inputs) instead of computing them again
+        band.__dict__["centre_plane"] = centre
+        band.__dict__["tangent_plane"] = tang
     if not all_inside and not band.inside_frame.any():
         return None
     return band

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from navapp.tracking.stats import percentiles
+from navapp.tracking.stats import percentile_list
 
 __all__ = [
     "DarknessLevel",
@@ -123,7 +123,7 @@ def valley_darkness(
     void there could be seen at all), ``smoothed`` the smoothed strip.
     """
     img = np.ascontiguousarray(strip, dtype=np.float32)
-    sx, sy = (smooth_px, smooth_px) if np.isscalar(smooth_px) else smooth_px
+    sx, sy = smooth_px if isinstance(smooth_px, (tuple, list, np.ndarray)) else (smooth_px,) * 2
     if sx > 0 or sy > 0:
         img = cv2.GaussianBlur(
             img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE
@@ -141,10 +141,16 @@ def valley_darkness(
     # cv2's element-wise float32 operations: the same IEEE results as numpy's, with
     # less per-call overhead on these small arrays
     side = cv2.min(padded[:, 2 * k :], padded[:, : -2 * k])
-    den = cv2.max(cv2.subtract(side, float(np.float32(lo))), float(np.float32(min_contrast * span)))
-    response = cv2.divide(cv2.max(cv2.subtract(side, img), 0.0), den)
     if with_sides:
-        return response, (side - np.float32(lo)) / np.float32(span), img
+        sides = (side - np.float32(lo)) / np.float32(span)
+    # in place where possible: fewer strip-sized buffers keep the caches warmer
+    response = cv2.subtract(side, img)
+    cv2.max(response, 0.0, dst=response)
+    den = cv2.subtract(side, float(np.float32(lo)), dst=side)
+    cv2.max(den, float(np.float32(min_contrast * span)), dst=den)
+    cv2.divide(response, den, dst=response)
+    if with_sides:
+        return response, sides, img
     return response
 
 
@@ -187,7 +193,7 @@ def darkness_level(
     x = np.asarray(background_samples, dtype=np.float32).ravel()
     if x.size == 0:
         return DarknessLevel(0.0, 0.0, 0.0, 0.0)
-    q1, med, q3, qq = (float(v) for v in percentiles(x, (25.0, 50.0, 75.0, quantile)))
+    q1, med, q3, qq = percentile_list(x, (25.0, 50.0, 75.0, quantile))
     sigma = (q3 - q1) / 1.349
     level = max(med + noise_factor * sigma, qq)
     return DarknessLevel(med, sigma, qq, level)

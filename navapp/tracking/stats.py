@@ -11,19 +11,56 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["median_rows", "percentile_columns", "percentiles"]
+__all__ = [
+    "median_rows",
+    "percentile",
+    "percentile_columns",
+    "percentile_list",
+    "percentile_rows_inplace",
+    "percentiles",
+]
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
-#: percentiles of at most this many values sort them (measured faster than a
-#: multi-kth np.partition here)
-_SORT_PERCENTILES_BELOW = 4096
+#: percentile_columns of at most this many rows sorts the columns (same result)
+_SORT_COLUMNS_BELOW = 256
+#: percentiles of at most this many values sort a Python list (faster than numpy's
+#: sort only below ~16 values, measured)
+_PYTHON_SORT_BELOW = 16
+#: percentiles of at most this many values sort them: numpy's (SIMD) sort is faster
+#: than a multi-kth np.partition at every size measured here (3k..50k values: 4-8x)
+_SORT_PERCENTILES_BELOW = 1 << 20
 
 
-def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """numpy's linear interpolation between order statistics (monotone in ``t``)."""
-    d = b - a
-    return np.where(t >= 0.5, b - d * (1.0 - t), a + d * t)
+def _sorted_copy(a: np.ndarray, values) -> np.ndarray:
+    """``a`` (1-D, from ``np.asarray(values).ravel()``) sorted, ``values`` untouched:
+    sorted in place when the ravel already made a copy of its own (a strided view)."""
+    if a.base is not None or a is values:
+        a = a.copy()
+    a.sort()  # np.sort without its wrapper
+    return a
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """:func:`percentiles` of one ``q`` as a float (no (1,) array around it)."""
+    a = np.asarray(values).ravel()
+    n = a.size
+    if n == 0 or n > _SORT_PERCENTILES_BELOW:
+        return float(percentiles(a, (q,))[0])
+    last = n - 1
+    if n <= _PYTHON_SORT_BELOW:
+        part = sorted(a.tolist())
+    else:
+        part = _sorted_copy(a, values)
+    pos = float(q) * last / 100.0
+    lo = min(int(pos), last)
+    t = pos - lo
+    x0 = float(part[lo])
+    if t == 0.0:
+        return x0
+    x1 = float(part[min(lo + 1, last)])
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
 
 
 def percentiles(values: np.ndarray, qs) -> np.ndarray:
@@ -32,16 +69,21 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     Same definition as ``np.percentile(values, qs)`` (linear interpolation between
     the closest ranks). ``values`` must not be empty.
     """
+    return np.array(percentile_list(values, qs))
+
+
+def percentile_list(values: np.ndarray, qs) -> list[float]:
+    """:func:`percentiles` as a list of floats (no array around them)."""
     a = np.asarray(values).ravel()
     n = a.size
     if n == 0:
         raise ValueError("percentiles of an empty array")
     last = n - 1
-    if n <= 64:
-        # a Python sort beats np.partition's call overhead on a few dozen values
+    if n <= _PYTHON_SORT_BELOW:
+        # a Python sort beats numpy's call overhead on a dozen values
         part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
-        part = np.sort(a)
+        part = _sorted_copy(a, values)
     else:
         kth = set()
         for q in qs:
@@ -60,7 +102,7 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
         x1 = float(part[min(lo + 1, last)])
         d = x1 - x0
         out.append(x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t)
-    return np.array(out)
+    return out
 
 
 def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
@@ -76,7 +118,8 @@ def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
     mid = k // 2
     if k <= _SORT_BELOW:
         # a full sort of a few columns beats np.partition's selection set-up
-        part = np.sort(a, axis=1)
+        part = a.copy()
+        part.sort(axis=1)
     else:
         part = np.partition(a, [mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
     if k % 2:
@@ -100,5 +143,31 @@ def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
     pos = float(q) * (n - 1) / 100.0
     lo = int(np.floor(pos))
     hi = min(lo + 1, n - 1)
-    part = np.partition(a, sorted({lo, hi}), axis=0)
-    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), np.float64(pos - lo))
+    if n <= _SORT_COLUMNS_BELOW:
+        # a sort of a few hundred rows beats np.partition's selection set-up
+        part = a.copy()
+        part.sort(axis=0)
+    else:
+        part = np.partition(a, sorted({lo, hi}), axis=0)
+    x0 = part[lo].astype(np.float64)
+    x1 = part[hi].astype(np.float64)
+    # numpy's linear interpolation (monotone in t), its branch chosen once for all columns
+    t = pos - lo
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+
+
+def percentile_rows_inplace(values: np.ndarray, q: float) -> np.ndarray:
+    """The ``q``-th percentile (K,) of every row of ``values`` (K, R) (finite), float64,
+    sorting ``values`` in place (the caller's scratch array): :func:`percentile_columns`
+    of its transpose, the same values."""
+    n = values.shape[1]
+    pos = float(q) * (n - 1) / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, n - 1)
+    values.sort(axis=1)
+    x0 = values[:, lo].astype(np.float64)
+    x1 = values[:, hi].astype(np.float64)
+    t = pos - lo
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t

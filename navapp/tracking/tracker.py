@@ -73,7 +73,13 @@ from navapp.tracking.segmentation import (
     darkness_level,
     valley_darkness,
 )
-from navapp.tracking.stats import median_rows, percentile_columns, percentiles
+from navapp.tracking.stats import (
+    median_rows,
+    percentile,
+    percentile_columns,
+    percentile_list,
+    percentile_rows_inplace,
+)
 from navapp.tracking.tip import (
     ArtifactEnd,
     find_moving_end,
@@ -88,6 +94,7 @@ from navapp.tracking.tip import (
 __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
 _E, _PHI, _KAPPA, _B = 0, 1, 2, 3
+_NAN = float("nan")
 # added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
 _DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
 
@@ -320,6 +327,8 @@ class NeedleTracker:
         self._entry_starts: list[float] = []
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
+        # the tip band's column offsets (mm) per (half count, step), read only
+        self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
         # (before the image end's confirmation; after it, to check doubtful ends)
         self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
@@ -411,7 +420,7 @@ class NeedleTracker:
 
         detection = None
         if prior.visible_in_plane:
-            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
+            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + float(x_pred[_B]))
 
         accepted = False
         if detection is not None:
@@ -427,13 +436,13 @@ class NeedleTracker:
 
         # tip along the (updated) model
         shape = ArcShape.from_vector(f.x[:3])
-        fused_arc = s_kin + f.x[_B]
+        fused_arc = s_kin + float(f.x[_B])
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
             if self.config.entry_start and not self._entry_done and not self._end_confirmed:
                 self._use_entry_start(detection, prior)
-            end = self._artifact_end(detection, s_kin + f.x[_B], s_kin, prior)
+            end = self._artifact_end(detection, s_kin + float(f.x[_B]), s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
             fused_arc, source = self._fuse_end(end, s_kin)
@@ -478,7 +487,12 @@ class NeedleTracker:
         tip_lps = (
             geometry.origin + tip_u * geometry.row_direction + tip_v * geometry.column_direction
         )
-        direction = normalize(tan_u * geometry.row_direction + tan_v * geometry.column_direction)
+        direction = tan_u * geometry.row_direction + tan_v * geometry.column_direction
+        norm = math.sqrt(float(direction @ direction))  # np.linalg.norm's value
+        if math.isfinite(norm) and norm >= 1e-12:
+            direction = direction / norm
+        else:
+            direction = normalize(direction)  # raises
         model = shape.to_model(prior.reference, prior.geometry, kind)
         return TrackResult(
             frame.instance,
@@ -554,8 +568,8 @@ class NeedleTracker:
         c = self.config
         geometry = prior.geometry
         step = min(geometry.pixel_spacing)
-        se, sp, sk = (math.sqrt(max(P[i, i], 0.0)) for i in (_E, _PHI, _KAPPA))
-        sb = math.sqrt(max(P[_B, _B], 0.0))
+        diag = P.diagonal().tolist()
+        se, sp, sk, sb = (math.sqrt(max(diag[i], 0.0)) for i in (_E, _PHI, _KAPPA, _B))
         s_end = s_tip + max(c.roi_ahead_mm, 3.0 * sb)
         if s_end < c.min_length_mm:
             return None
@@ -579,7 +593,7 @@ class NeedleTracker:
             return None
         pixels = np.ascontiguousarray(frame.pixels, dtype=np.float32)
         strip = band.sample(pixels)
-        floor, top = (float(v) for v in percentiles(strip[::3, ::3], (1.0, 99.0)))
+        floor, top = percentile_list(strip[::3, ::3], (1.0, 99.0))
         k = max(1, round(c.valley_offset_mm / step))
         response = valley_darkness(
             strip,
@@ -590,25 +604,32 @@ class NeedleTracker:
         )
         if not band.all_inside:
             response[~band.inside_frame] = 0.0
-        # local background: the band's surroundings, clear of the shifted-edge columns
-        ring = ~band.band_mask(c.background_gap_mm)
-        if not band.all_inside:
-            ring &= band.inside_frame
+        # local background: the band's surroundings, clear of the shifted-edge columns,
+        # every third row (only those rows of the mask are built)
+        ring = band.outside_mask(c.background_gap_mm, 3)
         ring[:, :k] = False
         ring[:, -k:] = False
-        samples = response[::3][ring[::3]]
+        samples = response[::3][ring]
         if samples.size < 20:
             return None
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
         if not level.usable:
             return None
-        cand = band.band_mask() & (response > level.level)
-        rows_i, cols_i = cand.nonzero()
-        if len(rows_i) < 10:
+        cand = band.band_mask()
+        cand &= response > level.level
+        # flat indices: numpy's 1-D nonzero is several times faster than the 2-D one
+        flat = cand.reshape(-1).nonzero()[0]
+        if len(flat) < 10:
             return None
-        local = band.to_local(rows_i, cols_i)
-        weights = (response[rows_i, cols_i] - level.level).astype(np.float64)
-        peak = self._hough(local, weights, shape, se, sp, sk, P)
+        rows_i, cols_i = np.divmod(flat, cand.shape[1])
+        if band.is_straight:
+            # homogeneous rows (x, y, 1) (3, N): the Hough and the line fit use them as is
+            local_h = band.to_local_h(rows_i, cols_i)
+            local = local_h[:2].T
+        else:
+            local_h, local = None, band.to_local(rows_i, cols_i)
+        weights = (response.reshape(-1)[flat] - level.level).astype(np.float64)
+        peak = self._hough(local, weights, shape, se, sp, sk, P, local_h)
         if peak is None:
             return None
         fit = fit_arc(
@@ -619,6 +640,7 @@ class NeedleTracker:
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             s_range=(-1.0, s_end),
+            points_h=local_h,
         )
         if fit is None:
             return None
@@ -654,7 +676,8 @@ class NeedleTracker:
             prof = _along_lines(band, strip, y_fit, float(rel[0]), step, len(rel), rows_idx)
         else:
             prof = self._along(band, strip, y_fit, rel, rows_idx)  # (R', K)
-        if prof.shape[0] < 8 or not np.isfinite(prof).all():
+        # a finite sum means every sample is finite (the sum test is the cheaper one)
+        if prof.shape[0] < 8 or not (math.isfinite(float(prof.sum())) or np.isfinite(prof).all()):
             keep = np.isfinite(prof).all(axis=1)
             prof = prof[keep]
             rows_idx = rows_idx[keep]
@@ -664,7 +687,11 @@ class NeedleTracker:
         left_lv = median_rows(prof[:, left_cols], finite=True)
         right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
-        p1, p99 = percentiles(prof, (1.0, 99.0))
+        if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
+            # the test below needs contrast > (a positive fraction of the span >= 0):
+            # already fewer than 8 rows pass contrast > 0 (exact, without the span)
+            return None
+        p1, p99 = percentile_list(prof, (1.0, 99.0))
         span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
         if ok.sum() < 8:
@@ -677,9 +704,12 @@ class NeedleTracker:
         # first sample at or above half-way between the floor and that side's level
         left, right = prof[:, mid::-1], prof[:, mid:]
         width_lr = max(left.shape[1], right.shape[1])
-        seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
-        seg[:n, : left.shape[1]] = left
-        seg[n:, : right.shape[1]] = right
+        if left.shape[1] == right.shape[1]:
+            seg = np.concatenate((left, right), dtype=np.float64)  # one copy
+        else:
+            seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
+            seg[:n, : left.shape[1]] = left
+            seg[n:, : right.shape[1]] = right
         level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
         above = seg >= level[:, None]
         first = above.argmax(axis=1)
@@ -688,7 +718,7 @@ class NeedleTracker:
         j1 = np.maximum(first, 1)
         a = seg[r2, j1 - 1]
         b = seg[r2, j1]
-        frac = np.clip((level - a) / np.maximum(b - a, 1e-12), 0.0, 1.0)
+        frac = ((level - a) / np.maximum(b - a, 1e-12)).clip(0.0, 1.0)
         pos = (j1 - 1 + frac) * step
         cut = np.where(found, pos, np.nan)
         cuts = (-cut[:n], cut[n:])
@@ -696,13 +726,14 @@ class NeedleTracker:
         centre_off = 0.5 * (cuts[0] + cuts[1])
         good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
         if c.edge_width_tolerance > 0 and not self.curved and good.sum() >= 8:
-            w_typ = float(percentiles(width[good], (50.0,))[0])
+            w_typ = percentile(width[good], 50.0)
             good &= np.abs(width - w_typ) <= c.edge_width_tolerance * w_typ
         if good.sum() < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
-        local = band.to_local(rows_idx[good], cols)
-        weights = np.ones(int(good.sum()))
+        local_h = band.to_local_h(rows_idx[good], cols) if band.is_straight else None
+        local = local_h[:2].T if local_h is not None else band.to_local(rows_idx[good], cols)
+        weights = None  # one each (the line fit then skips multiplying by ones)
         refit = fit_arc(
             local,
             weights,
@@ -711,6 +742,7 @@ class NeedleTracker:
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             iterations=2,
+            points_h=local_h,
         )
         if refit is None or c.edge_outlier_sigmas <= 0 or self.curved:
             return refit
@@ -718,18 +750,20 @@ class NeedleTracker:
         # e.g. in a gap of the artifact): refit once without the rows further than
         # edge_outlier_sigmas robust sigmas (at least 0.3 mm) from it
         r = np.abs(refit.lateral)
-        sig = 1.4826 * float(percentiles(r, (50.0,))[0])
+        sig = 1.4826 * percentile(r, 50.0)
         keep = r <= max(c.edge_outlier_sigmas * sig, 0.3)
         if keep.all() or keep.sum() < 8:
             return refit
+        kept_h = None if local_h is None else local_h[:, keep]
         again = fit_arc(
-            local[keep],
-            weights[keep],
+            local[keep] if kept_h is None else kept_h[:2].T,  # one gather, not two
+            None,
             refit.shape,
             band_mm=c.fit_band_mm,
             fit_kappa=self.curved,
             correlation_mm=c.correlation_mm,
             iterations=2,
+            points_h=kept_h,
         )
         return refit if again is None else again
 
@@ -754,11 +788,18 @@ class NeedleTracker:
             self._edge_columns_cache[step] = cached
         return cached
 
-    def _hough(self, local, weights, shape: ArcShape, se: float, sp: float, sk: float, P=None):
+    def _hough(
+        self, local, weights, shape: ArcShape, se: float, sp: float, sk: float, P=None, local_h=None
+    ):
         c = self.config
         if len(local) > c.max_voters:
             order = np.argsort(weights)[::-1][: c.max_voters]
-            local, weights = local[order], weights[order]
+            weights = weights[order]
+            if local_h is not None:
+                local_h = local_h[:, order]
+                local = local_h[:2].T  # one gather, not two
+            else:
+                local = local[order]
         e_half = max(c.roi_sigmas * se, 2.0 * c.e_step_mm)
         p_half = min(
             max(c.roi_sigmas * sp, math.radians(2.0 * c.phi_step_deg)),
@@ -777,6 +818,7 @@ class NeedleTracker:
                 dtheta=p_half,
                 rho_step=e_step,
                 theta_step=p_step,
+                points_h=local_h,
             )
             if peak is None:
                 return None
@@ -874,11 +916,20 @@ class NeedleTracker:
                 return None
             nulls = nulls[:, keep]
             nulls[np.isnan(nulls)] = 0.0
-        null = percentile_columns(nulls, c.score_quantile)
-        score = float(percentiles(prof, (c.score_quantile,))[0])
-        centre = float(percentiles(null, (50.0,))[0])
+        if prof.shape[0] == nulls.shape[0]:
+            # the score and the null lines' quantiles from one sort of the (1 + K, R')
+            # rows of a scratch array (the same values as one by one)
+            rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
+            rows_q[0] = prof
+            rows_q[1:] = nulls.T
+            q_all = percentile_rows_inplace(rows_q, c.score_quantile)
+            score, null = float(q_all[0]), q_all[1:]
+        else:
+            null = percentile_columns(nulls, c.score_quantile)
+            score = percentile(prof, c.score_quantile)
+        centre = percentile(null, 50.0)
         spread = max(
-            1.4826 * float(percentiles(np.abs(null - centre), (50.0,))[0]),
+            1.4826 * percentile(np.abs(null - centre), 50.0),
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
@@ -886,8 +937,11 @@ class NeedleTracker:
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
-        inl_s = fit.s[fit.inliers]
-        if float(inl_s.max() - inl_s.min()) < c.min_length_mm:
+        extent = fit.inlier_extent
+        if extent is None:
+            inl_s = fit.s[fit.inliers]
+            extent = float(inl_s.max() - inl_s.min())
+        if extent < c.min_length_mm:
             return None
         cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
         return Detection(
@@ -928,13 +982,16 @@ class NeedleTracker:
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
             # the same interpolation across its columns as sample_across
-            y = np.arange(-n_half, n_half + 1) * step
+            y = self._tip_columns.get((n_half, step))
+            if y is None:  # the same columns every frame of a plane: built once
+                y = np.arange(-n_half, n_half + 1) * step
+                self._tip_columns[(n_half, step)] = y
             tip_band = StraightBand(
                 band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
             )
             y_det = line_lateral_offset(base, det.shape, s)
             tip_strip = tip_band.sample(det.pixels)
-            rows = np.arange(len(s))
+            rows = range(len(s))  # every row (_along_lines reads the first two and the count)
             # the centre's three columns and the two sides, each equally spaced
             v = c.valley_offset_mm
             across = _along_lines(tip_band, tip_strip, y_det, -step, step, 3, rows)
@@ -1271,20 +1328,24 @@ def _along_lines(
     """
     r0, every = int(rows[0]), int(rows[1] - rows[0])
     dy = band.step_y
-    per_row = float(y_fit[-1] - y_fit[0]) / max(len(y_fit) - 1, 1)
+    # Python floats (the same IEEE arithmetic as numpy's scalars, with less overhead)
+    y_first, y_last, y_r0 = float(y_fit[0]), float(y_fit[-1]), float(y_fit[r0])
+    per_row = (y_last - y_first) / max(len(y_fit) - 1, 1)
     m = np.array(
         [
-            [offset_step / dy, every * per_row / dy, (y_fit[r0] + first_offset - band.y[0]) / dy],
+            [offset_step / dy, every * per_row / dy, (y_r0 + first_offset - float(band.y[0])) / dy],
             [0.0, float(every), float(r0)],
         ]
     )
+    # positional arguments (dst, flags, borderMode, borderValue): parsed faster
     return cv2.warpAffine(
         values,
         m,
         (n_offsets, len(rows)),
-        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=float("nan"),
+        None,
+        cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        cv2.BORDER_CONSTANT,
+        _NAN,
     )
 
 
@@ -1292,8 +1353,8 @@ def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> 
     """Indices (R',) of the band rows with ``s_lo <= s <= s_hi`` whose index is a multiple
     of ``every``, ascending (the band's ``s`` is sorted)."""
     every = max(int(every), 1)
-    first = int(np.searchsorted(band.s, s_lo, side="left"))
-    stop = int(np.searchsorted(band.s, s_hi, side="right"))
+    first = int(band.s.searchsorted(s_lo, side="left"))
+    stop = int(band.s.searchsorted(s_hi, side="right"))
     return np.arange(-(-first // every) * every, stop, every)
 
 
