@@ -8,6 +8,8 @@ image end is not confirmed within its first 25 frames: the robot reports the tip
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -18,25 +20,31 @@ from navapp.tracking.tracker import TrackerConfig
 
 
 def _tracker(config: TrackerConfig, pending) -> NeedleTracker:
-    """A tracker at frame 10 with ``pending`` (frame, z, end arc, robot arc, moved) ends."""
+    """A tracker at frame 10 with ``pending`` (frame, z, end arc, robot arc, moved, contrast)
+    ends."""
     tracker = NeedleTracker(simulate_sequence(SimulationConfig(frames=2)).kinematics, config)
     tracker._frames = 10
     tracker._end_pending = list(pending)
     return tracker
 
 
-def test_agreeing_moving_ends_pull_the_tip_disagreeing_or_static_do_not():
-    agree = [(8, -2.0, 38.0, 40.0, True), (9, -2.4, 37.9, 40.3, True)]
+def test_agreeing_moving_ends_pull_the_tip_disagreeing_or_weak_static_do_not():
+    agree = [(8, -2.0, 38.0, 40.0, True, 6.0), (9, -2.4, 37.9, 40.3, True, 6.0)]
     tip = _tracker(TrackerConfig(), agree)._tentative_tip(40.6, 4.09, 40.6)
     # z = -2.2 (median) at sd 1.0 against the kinematic tip at variance 4.09
     w = 4.09 / (4.09 + 1.0)
     assert tip[0] == pytest.approx(40.6 - w * 2.2)
     assert tip[1] is TipSource.IMAGE
-    disagree = [(8, -2.0, 38.0, 40.0, True), (9, 0.0, 40.3, 40.3, True)]
+    disagree = [(8, -2.0, 38.0, 40.0, True, 6.0), (9, 0.0, 40.3, 40.3, True, 6.0)]
     assert _tracker(TrackerConfig(), disagree)._tentative_tip(40.6, 4.09, 40.6) is None
-    static = [(8, -2.0, 38.0, 40.0, False), (9, -2.2, 38.1, 40.3, False)]
+    static = [(8, -2.0, 38.0, 40.0, False, 20.0), (9, -2.2, 38.1, 40.3, False, 20.0)]
     assert _tracker(TrackerConfig(), static)._tentative_tip(40.6, 4.09, 40.6) is None
-    old = [(-5, -2.0, 38.0, 40.0, True)]  # older than reinit_end_window frames
+    # a static step of at least strong_end_contrast (50) noise units counts like a moving end
+    strong = [(8, -2.0, 38.0, 40.0, False, 80.0), (9, -2.4, 37.9, 40.3, False, 80.0)]
+    assert _tracker(TrackerConfig(), strong)._tentative_tip(40.6, 4.09, 40.6)[0] == tip[0]
+    no_strong = _tracker(TrackerConfig(strong_end_contrast=0.0), strong)
+    assert no_strong._tentative_tip(40.6, 4.09, 40.6) is None
+    old = [(-5, -2.0, 38.0, 40.0, True, 6.0)]  # older than reinit_end_window frames
     assert _tracker(TrackerConfig(), old)._tentative_tip(40.6, 4.09, 40.6) is None
     off = _tracker(TrackerConfig(tentative_sigma_mm=0.0), agree)
     assert off._tentative_tip(40.6, 4.09, 40.6) is None
@@ -57,8 +65,11 @@ def _along_rms(sim, config: TrackerConfig, last: int) -> tuple[bool, float]:
 @pytest.mark.slow
 def test_moving_ends_pull_the_tip_before_the_confirmation():
     sim = simulate_sequence(SimulationConfig.realistic(seed=22))
-    confirmed_on, on = _along_rms(sim, TrackerConfig(), 25)
-    confirmed_off, off = _along_rms(sim, TrackerConfig(tentative_sigma_mm=0.0), 25)
+    # the tip band as wide as before tip_band_follows_detection: with it, the first
+    # frame's static end is seen and the image end is confirmed at frame 24
+    narrow = TrackerConfig(tip_band_follows_detection=False)
+    confirmed_on, on = _along_rms(sim, narrow, 25)
+    confirmed_off, off = _along_rms(sim, replace(narrow, tentative_sigma_mm=0.0), 25)
     # frames 1-25, no image end confirmed in either: along-needle tip RMSE measured
     # 1.09 mm with the tentative ends, 2.02 mm without (the robot's depth alone)
     assert not confirmed_on and not confirmed_off

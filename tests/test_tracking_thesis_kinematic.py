@@ -43,7 +43,9 @@ def _run(sim, config: TrackerConfig) -> tuple[int | None, int, float, int]:
 def test_static_ends_confirm_the_image_end_when_no_moving_end_is_found(seed, rmse_on, rmse_off):
     sim = simulate_sequence(SimulationConfig(kinematic_errors=True, seed=seed, frames=30))
     on = _run(sim, TrackerConfig())
-    off = _run(sim, TrackerConfig(static_end_without_motion=False))
+    # without the strong static ends' tentative pull either (strong_end_contrast), which
+    # would use the first four frames' ends for twelve frames more
+    off = _run(sim, TrackerConfig(static_end_without_motion=False, strong_end_contrast=0.0))
     # measured: confirmed at frame 6 (seed 2) and 8 (seed 3), by static ends only
     assert on[0] is not None and on[0] <= 8
     assert on[1] == 0

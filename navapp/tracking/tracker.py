@@ -154,6 +154,30 @@ class TrackerConfig:
         tentative_sigma_mm (1.0): until the confirmation, the tip is fused with the
         agreeing moving ends of the last reinit_end_window frames at this sd (mm), the
         filter untouched (see :meth:`NeedleTracker._tentative_tip`; 0 turns it off).
+        tentative_when_predicted (on): a frame without a trustworthy detection
+        (``predicted``) before the confirmation reports the same tentative tip as a
+        tracked one would (the ends kept are evidence of the depth offset, not of this
+        frame's image); off: the robot's depth alone, as before. Realistic straight
+        seed 20 0.669 -> 0.597 mm, seed 15 0.838 -> 0.821.
+        strong_end_contrast (50.0, noise units of the intensity profile; 0 = off): a
+        static end (the step, when no moving end qualifies) whose step is at least this
+        many times the profile's noise also counts toward the tentative tip, as a moving
+        end does (it still needs the confirmation to enter the filter). Measured before
+        the confirmation on the development seeds: every static end of the thesis images
+        with kinematic errors is right and 35-240 noise units high (straight; curved
+        25-110), while on realistic images static ends are mostly wrong (bright or dark
+        structures, gaps) and never above 24 (straight) / 38 (curved) noise units, so the
+        rule takes the strong, unambiguous step of a clean image and leaves noisy ones
+        to the motion tests. Thesis straight with kinematic errors, seeds 0-9: mean
+        0.368 -> 0.282 mm.
+        tip_band_follows_detection (on; straight needles): the short band read for the
+        tip profile is widened by the detection's lateral offset from the band's curve,
+        so that the sides valley_offset_mm beside the *detection* are inside it. In the
+        first frame the band's curve is the robot's prior, and the detection lies up to
+        the robot's entry error beside it: the sides fell outside, every sample was
+        masked as invisible and no end was seen. Arcs keep the narrow band: with it
+        widened, realistic curved seeds 17 and 22 got worse (0.615 -> 0.807,
+        0.607 -> 0.667 mm: static ends the static confirmation then accepted wrongly).
         doubtful_end_needs_motion (on): after the confirmation a static end further
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
@@ -254,6 +278,9 @@ class TrackerConfig:
     doubtful_end_needs_motion: bool = True
     static_end_without_motion: bool = True
     tentative_sigma_mm: float = 1.0
+    tentative_when_predicted: bool = True
+    strong_end_contrast: float = 50.0
+    tip_band_follows_detection: bool = True
     entry_start: bool = False
     entry_start_search_mm: float = 4.0
     entry_start_frames: int = 3
@@ -312,7 +339,8 @@ class NeedleTracker:
         self._missed = 0
         self._frames = 0
         self._end_confirmed = False
-        self._end_pending: list[tuple[int, float, float, float]] = []
+        # (frame, z mm, image end arc mm, robot arc mm, moved, contrast) before the confirmation
+        self._end_pending: list[tuple] = []
         self._end_rejected: list[tuple[int, float, float, float]] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
@@ -448,6 +476,12 @@ class NeedleTracker:
             status = TrackStatus.PREDICTED
             pb = f.P[_B, _B]
             source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
+            if self.config.tentative_when_predicted:
+                tentative = self._tentative_tip(
+                    fused_arc, pb + self.config.depth_noise_mm**2, s_kin
+                )
+                if tentative is not None:
+                    fused_arc, source = tentative
         geometry = prior.geometry
         sr, sc = geometry.pixel_spacing
         if detection is not None:
@@ -923,16 +957,16 @@ class NeedleTracker:
         # the rows and columns of a narrow band along the detection band's curve
         s = np.arange(s_start, s_stop + 0.5 * ds, ds)
         base = band.shape
-        n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
         centre_l = tang_l = None  # the band curve's points and tangents, when needed
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
             # the same interpolation across its columns as sample_across
+            y_det = line_lateral_offset(base, det.shape, s)
+            n_half = self._tip_half_columns(y_det, step)
             y = np.arange(-n_half, n_half + 1) * step
             tip_band = StraightBand(
                 band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
             )
-            y_det = line_lateral_offset(base, det.shape, s)
             tip_strip = tip_band.sample(det.pixels)
             rows = np.arange(len(s))
             # the centre's three columns and the two sides, each equally spaced
@@ -945,6 +979,8 @@ class NeedleTracker:
             offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
             centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             y_det = lateral_offset(centre_l, tang_l, det.shape, s)
+            # an arc's band keeps its width (see _tip_half_columns)
+            n_half = self._tip_half_columns(np.zeros(0), step)
             grid = sample_across(
                 det.pixels,
                 band.geometry,
@@ -968,6 +1004,22 @@ class NeedleTracker:
             now_past = (centre.copy(), past)
         centre[~(visibility >= c.min_visibility)] = np.nan
         return s, centre, now_past
+
+    def _tip_half_columns(self, y_det: np.ndarray, step: float) -> int:
+        """Half width (columns of ``step`` mm) of the band read for the tip profile: the
+        sides ``valley_offset_mm`` beside the detection, which lies ``y_det`` (M,) mm
+        beside the band's curve, plus two columns for the interpolation.
+
+        ``y_det`` is ignored with ``tip_band_follows_detection`` off, or when empty (arcs):
+        in the first frame the band's curve is the robot's prior and the detection may lie
+        the robot's entry error (1.5 mm) beside it, so the sides fell outside the band and
+        no end was seen.
+        """
+        c = self.config
+        reach = c.valley_offset_mm + 2.0 * step
+        if c.tip_band_follows_detection and len(y_det):
+            reach += float(np.max(np.abs(y_det)))
+        return math.ceil(reach / step)
 
     def _reference(self, s_kin: float, prior: PlanePrior):
         """(robot arc mm, pixels) of the newest kept frame of this plane that the robot
@@ -1165,8 +1217,9 @@ class NeedleTracker:
         A moving end already passed the motion's tests (it advanced with the needle by
         the robot's advance, static structures cancel in it), so even one is better
         evidence than the robot's depth; but one wrong end must not enter the filter.
-        The moving ends kept for the confirmation (within ``reinit_end_window`` frames)
-        that agree within ``end_confirm_mm`` give the offset ``z`` (their median),
+        A static end whose step is at least ``strong_end_contrast`` noise units counts
+        too. The moving (or strong) ends kept for the confirmation (within
+        ``reinit_end_window`` frames) that agree within ``end_confirm_mm`` give the offset ``z`` (their median),
         fused with the kinematic tip ``kin_arc`` (variance ``kin_var``) at the variance
         ``tentative_sigma_mm ** 2``, this frame only: the filter's offset is untouched
         until the confirmation. None when off, confirmed, without such ends, or when
@@ -1176,7 +1229,12 @@ class NeedleTracker:
         if c.tentative_sigma_mm <= 0 or self._end_confirmed:
             return None
         first = self._frames - c.reinit_end_window
-        zs = [e[1] for e in self._end_pending if e[4] and e[0] >= first]
+        strong = c.strong_end_contrast
+        zs = [
+            e[1]
+            for e in self._end_pending
+            if e[0] >= first and (e[4] or (strong > 0 and e[5] >= strong))
+        ]
         if not zs or max(zs) - min(zs) > c.end_confirm_mm:
             return None
         fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
@@ -1206,7 +1264,7 @@ class NeedleTracker:
             self._end_pending = [
                 e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
             ]
-            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved))
+            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast))
             group = None
             if end.moved and c.confirm_moved_end_after < c.confirm_end_after:
                 # ends the motion confirmed: no structure that stands still made them
