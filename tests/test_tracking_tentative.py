@@ -44,6 +44,13 @@ def test_agreeing_moving_ends_pull_the_tip_disagreeing_or_weak_static_do_not():
     assert _tracker(TrackerConfig(), strong)._tentative_tip(40.6, 4.09, 40.6)[0] == tip[0]
     no_strong = _tracker(TrackerConfig(strong_end_contrast=0.0), strong)
     assert no_strong._tentative_tip(40.6, 4.09, 40.6) is None
+    # ... but only when every end seen lately agrees: a weaker end 3 mm away (a structure
+    # that stands still drifts by the robot's advance) vetoes the strong static one
+    drifting = [(6, 1.0, 41.0, 40.0, False, 20.0), *strong]
+    assert _tracker(TrackerConfig(), drifting)._tentative_tip(40.6, 4.09, 40.6) is None
+    # a moving end needs no such unanimity
+    moving = [(6, 1.0, 41.0, 40.0, False, 20.0), *agree]
+    assert _tracker(TrackerConfig(), moving)._tentative_tip(40.6, 4.09, 40.6)[0] == tip[0]
     old = [(-5, -2.0, 38.0, 40.0, True, 6.0)]  # older than reinit_end_window frames
     assert _tracker(TrackerConfig(), old)._tentative_tip(40.6, 4.09, 40.6) is None
     off = _tracker(TrackerConfig(tentative_sigma_mm=0.0), agree)

@@ -162,14 +162,18 @@ class TrackerConfig:
         strong_end_contrast (50.0, noise units of the intensity profile; 0 = off): a
         static end (the step, when no moving end qualifies) whose step is at least this
         many times the profile's noise also counts toward the tentative tip, as a moving
-        end does (it still needs the confirmation to enter the filter). Measured before
+        end does, provided every end kept from the last reinit_end_window frames agrees
+        with it within end_confirm_mm (a structure that stands still drifts by the
+        robot's advance from frame to frame; one step alone cannot tell it from the
+        void's end). It enters the filter only with the confirmation. Measured before
         the confirmation on the development seeds: every static end of the thesis images
         with kinematic errors is right and 35-240 noise units high (straight; curved
         25-110), while on realistic images static ends are mostly wrong (bright or dark
-        structures, gaps) and never above 24 (straight) / 38 (curved) noise units, so the
-        rule takes the strong, unambiguous step of a clean image and leaves noisy ones
-        to the motion tests. Thesis straight with kinematic errors, seeds 0-9: mean
-        0.368 -> 0.282 mm.
+        structures, gaps) and, uncalibrated, never above 24 (straight) / 38 (curved)
+        noise units; calibrated curved seed 18, after a restart of the shape, showed a
+        drifting structure up to 53 (1.176 -> 1.223 mm without the agreement, 1.180
+        with it). Thesis straight with kinematic errors, seeds 0-9: mean
+        0.368 -> 0.270 mm (with tip_band_follows_detection).
         tip_band_follows_detection (on; straight needles): the short band read for the
         tip profile is widened by the detection's lateral offset from the band's curve,
         so that the sides valley_offset_mm beside the *detection* are inside it. In the
@@ -1229,14 +1233,17 @@ class NeedleTracker:
         if c.tentative_sigma_mm <= 0 or self._end_confirmed:
             return None
         first = self._frames - c.reinit_end_window
+        recent = [e for e in self._end_pending if e[0] >= first]
         strong = c.strong_end_contrast
-        zs = [
-            e[1]
-            for e in self._end_pending
-            if e[0] >= first and (e[4] or (strong > 0 and e[5] >= strong))
-        ]
-        if not zs or max(zs) - min(zs) > c.end_confirm_mm:
+        kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
+        if not kept:
             return None
+        # a strong static step alone cannot tell the void's end from a structure that
+        # stands still: only when every end seen lately agrees with it
+        zs = [e[1] for e in (recent if any(not e[4] for e in kept) else kept)]
+        if max(zs) - min(zs) > c.end_confirm_mm:
+            return None
+        zs = [e[1] for e in kept]
         fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
 
