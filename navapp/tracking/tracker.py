@@ -37,7 +37,9 @@ Per frame (:meth:`NeedleTracker.step`):
    confirmation, where the void starts near the entry point (when the entry is in
    the frame with signal before it) corrects the depth offset by the robot's entry
    error along the needle. Until the confirmation, moving ends that agree already
-   pull the reported tip (tentatively: the filter waits for the confirmation). The
+   pull the reported tip (tentatively: the filter waits for the confirmation), and
+   so do static steps far above the profile's noise when every recent end agrees
+   with them; a frame without a detection reports that tentative tip too. The
    tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
