@@ -37,7 +37,9 @@ Per frame (:meth:`NeedleTracker.step`):
    confirmation, where the void starts near the entry point (when the entry is in
    the frame with signal before it) corrects the depth offset by the robot's entry
    error along the needle. Until the confirmation, moving ends that agree already
-   pull the reported tip (tentatively: the filter waits for the confirmation). The
+   pull the reported tip (tentatively: the filter waits for the confirmation), and
+   so do static steps far above the profile's noise when every recent end agrees
+   with them; a frame without a detection reports that tentative tip too. The
    tip is reported in the image plane.
 
 No global state: every tracker owns its filter; nothing here imports Qt or VTK.
@@ -161,6 +163,34 @@ class TrackerConfig:
         tentative_sigma_mm (1.0): until the confirmation, the tip is fused with the
         agreeing moving ends of the last reinit_end_window frames at this sd (mm), the
         filter untouched (see :meth:`NeedleTracker._tentative_tip`; 0 turns it off).
+        tentative_when_predicted (on): a frame without a trustworthy detection
+        (``predicted``) before the confirmation reports the same tentative tip as a
+        tracked one would (the ends kept are evidence of the depth offset, not of this
+        frame's image); off: the robot's depth alone, as before. Realistic straight
+        seed 20 0.669 -> 0.597 mm, seed 15 0.838 -> 0.821.
+        strong_end_contrast (50.0, noise units of the intensity profile; 0 = off): a
+        static end (the step, when no moving end qualifies) whose step is at least this
+        many times the profile's noise also counts toward the tentative tip, as a moving
+        end does, provided every end kept from the last reinit_end_window frames agrees
+        with it within end_confirm_mm (a structure that stands still drifts by the
+        robot's advance from frame to frame; one step alone cannot tell it from the
+        void's end). It enters the filter only with the confirmation. Measured before
+        the confirmation on the development seeds: every static end of the thesis images
+        with kinematic errors is right and 35-240 noise units high (straight; curved
+        25-110), while on realistic images static ends are mostly wrong (bright or dark
+        structures, gaps) and, uncalibrated, never above 24 (straight) / 38 (curved)
+        noise units; calibrated curved seed 18, after a restart of the shape, showed a
+        drifting structure up to 53 (1.176 -> 1.223 mm without the agreement, 1.180
+        with it). Thesis straight with kinematic errors, seeds 0-9: mean
+        0.368 -> 0.270 mm (with tip_band_follows_detection).
+        tip_band_follows_detection (on; straight needles): the short band read for the
+        tip profile is widened by the detection's lateral offset from the band's curve,
+        so that the sides valley_offset_mm beside the *detection* are inside it. In the
+        first frame the band's curve is the robot's prior, and the detection lies up to
+        the robot's entry error beside it: the sides fell outside, every sample was
+        masked as invisible and no end was seen. Arcs keep the narrow band: with it
+        widened, realistic curved seeds 17 and 22 got worse (0.615 -> 0.807,
+        0.607 -> 0.667 mm: static ends the static confirmation then accepted wrongly).
         doubtful_end_needs_motion (on): after the confirmation a static end further
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
@@ -261,6 +291,9 @@ class TrackerConfig:
     doubtful_end_needs_motion: bool = True
     static_end_without_motion: bool = True
     tentative_sigma_mm: float = 1.0
+    tentative_when_predicted: bool = True
+    strong_end_contrast: float = 50.0
+    tip_band_follows_detection: bool = True
     entry_start: bool = False
     entry_start_search_mm: float = 4.0
     entry_start_frames: int = 3
@@ -319,7 +352,8 @@ class NeedleTracker:
         self._missed = 0
         self._frames = 0
         self._end_confirmed = False
-        self._end_pending: list[tuple[int, float, float, float]] = []
+        # (frame, z mm, image end arc mm, robot arc mm, moved, contrast) before the confirmation
+        self._end_pending: list[tuple] = []
         self._end_rejected: list[tuple[int, float, float, float]] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
@@ -457,6 +491,12 @@ class NeedleTracker:
             status = TrackStatus.PREDICTED
             pb = f.P[_B, _B]
             source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
+            if self.config.tentative_when_predicted:
+                tentative = self._tentative_tip(
+                    fused_arc, pb + self.config.depth_noise_mm**2, s_kin
+                )
+                if tentative is not None:
+                    fused_arc, source = tentative
         geometry = prior.geometry
         sr, sc = geometry.pixel_spacing
         if detection is not None:
@@ -977,19 +1017,19 @@ class NeedleTracker:
         # the rows and columns of a narrow band along the detection band's curve
         s = np.arange(s_start, s_stop + 0.5 * ds, ds)
         base = band.shape
-        n_half = math.ceil((c.valley_offset_mm + 2.0 * step) / step)
         centre_l = tang_l = None  # the band curve's points and tangents, when needed
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
             # the same interpolation across its columns as sample_across
+            y_det = line_lateral_offset(base, det.shape, s)
+            n_half = self._tip_half_columns(y_det, step)
             y = self._tip_columns.get((n_half, step))
-            if y is None:  # the same columns every frame of a plane: built once
+            if y is None:  # a few distinct widths per plane: each built once
                 y = np.arange(-n_half, n_half + 1) * step
                 self._tip_columns[(n_half, step)] = y
             tip_band = StraightBand(
                 band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
             )
-            y_det = line_lateral_offset(base, det.shape, s)
             tip_strip = tip_band.sample(det.pixels)
             rows = range(len(s))  # every row (_along_lines reads the first two and the count)
             # the centre's three columns and the two sides, each equally spaced
@@ -1002,6 +1042,8 @@ class NeedleTracker:
             offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
             centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             y_det = lateral_offset(centre_l, tang_l, det.shape, s)
+            # an arc's band keeps its width (see _tip_half_columns)
+            n_half = self._tip_half_columns(np.zeros(0), step)
             grid = sample_across(
                 det.pixels,
                 band.geometry,
@@ -1025,6 +1067,22 @@ class NeedleTracker:
             now_past = (centre.copy(), past)
         centre[~(visibility >= c.min_visibility)] = np.nan
         return s, centre, now_past
+
+    def _tip_half_columns(self, y_det: np.ndarray, step: float) -> int:
+        """Half width (columns of ``step`` mm) of the band read for the tip profile: the
+        sides ``valley_offset_mm`` beside the detection, which lies ``y_det`` (M,) mm
+        beside the band's curve, plus two columns for the interpolation.
+
+        ``y_det`` is ignored with ``tip_band_follows_detection`` off, or when empty (arcs):
+        in the first frame the band's curve is the robot's prior and the detection may lie
+        the robot's entry error (1.5 mm) beside it, so the sides fell outside the band and
+        no end was seen.
+        """
+        c = self.config
+        reach = c.valley_offset_mm + 2.0 * step
+        if c.tip_band_follows_detection and len(y_det):
+            reach += float(np.max(np.abs(y_det)))
+        return math.ceil(reach / step)
 
     def _reference(self, s_kin: float, prior: PlanePrior):
         """(robot arc mm, pixels) of the newest kept frame of this plane that the robot
@@ -1222,8 +1280,9 @@ class NeedleTracker:
         A moving end already passed the motion's tests (it advanced with the needle by
         the robot's advance, static structures cancel in it), so even one is better
         evidence than the robot's depth; but one wrong end must not enter the filter.
-        The moving ends kept for the confirmation (within ``reinit_end_window`` frames)
-        that agree within ``end_confirm_mm`` give the offset ``z`` (their median),
+        A static end whose step is at least ``strong_end_contrast`` noise units counts
+        too. The moving (or strong) ends kept for the confirmation (within
+        ``reinit_end_window`` frames) that agree within ``end_confirm_mm`` give the offset ``z`` (their median),
         fused with the kinematic tip ``kin_arc`` (variance ``kin_var``) at the variance
         ``tentative_sigma_mm ** 2``, this frame only: the filter's offset is untouched
         until the confirmation. None when off, confirmed, without such ends, or when
@@ -1233,9 +1292,17 @@ class NeedleTracker:
         if c.tentative_sigma_mm <= 0 or self._end_confirmed:
             return None
         first = self._frames - c.reinit_end_window
-        zs = [e[1] for e in self._end_pending if e[4] and e[0] >= first]
-        if not zs or max(zs) - min(zs) > c.end_confirm_mm:
+        recent = [e for e in self._end_pending if e[0] >= first]
+        strong = c.strong_end_contrast
+        kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
+        if not kept:
             return None
+        # a strong static step alone cannot tell the void's end from a structure that
+        # stands still: only when every end seen lately agrees with it
+        zs = [e[1] for e in (recent if any(not e[4] for e in kept) else kept)]
+        if max(zs) - min(zs) > c.end_confirm_mm:
+            return None
+        zs = [e[1] for e in kept]
         fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
 
@@ -1263,7 +1330,7 @@ class NeedleTracker:
             self._end_pending = [
                 e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
             ]
-            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved))
+            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast))
             group = None
             if end.moved and c.confirm_moved_end_after < c.confirm_end_after:
                 # ends the motion confirmed: no structure that stands still made them
