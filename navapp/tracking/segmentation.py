@@ -124,7 +124,9 @@ def valley_darkness(
     """
     img = np.ascontiguousarray(strip, dtype=np.float32)
     sx, sy = smooth_px if isinstance(smooth_px, (tuple, list, np.ndarray)) else (smooth_px,) * 2
+    own = False  # whether ``img`` is this call's own buffer (not the caller's strip)
     if sx > 0 or sy > 0:
+        own = True
         img = cv2.GaussianBlur(
             img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE
         )
@@ -143,8 +145,10 @@ def valley_darkness(
     side = cv2.min(padded[:, 2 * k :], padded[:, : -2 * k])
     if with_sides:
         sides = (side - np.float32(lo)) / np.float32(span)
-    # in place where possible: fewer strip-sized buffers keep the caches warmer
-    response = cv2.subtract(side, img)
+    # in place where possible: fewer strip-sized buffers keep the caches warmer (the
+    # smoothed strip, when this call made it and the caller does not get it back,
+    # holds the response: each sample is read before it is overwritten)
+    response = cv2.subtract(side, img, dst=img if own and not with_sides else None)
     cv2.max(response, 0.0, dst=response)
     den = cv2.subtract(side, float(np.float32(lo)), dst=side)
     cv2.max(den, float(np.float32(min_contrast * span)), dst=den)
