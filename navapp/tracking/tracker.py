@@ -342,6 +342,11 @@ class NeedleTracker:
         lo = float(self._quality_lateral.min())
         cols = np.rint((self._quality_lateral - lo) / fine).astype(np.intp)
         if np.allclose(lo + cols * fine, self._quality_lateral, atol=1e-9):
+            # the coarsest power-of-two multiple of the grid that still holds every
+            # offset (0.2 mm for the defaults: half the columns of the 0.1 mm grid)
+            while cols.any() and not (cols % 2).any():
+                cols //= 2
+                fine *= 2.0
             self._quality_grid = (lo, fine, int(cols.max()) + 1, cols)
         else:
             self._quality_grid = None
