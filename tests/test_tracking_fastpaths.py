@@ -10,7 +10,7 @@ import pytest
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_arcs
-from navapp.tracking.roi import StraightBand
+from navapp.tracking.roi import StraightBand, column_mask_tables, straighten_band
 
 
 def _noisy_line(seed: int, e: float = 1.1, phi: float = math.radians(3.0)):
@@ -115,3 +115,35 @@ def test_fit_without_weights_is_the_fit_with_unit_weights(fit_kappa):
     assert (b.shape.e, b.shape.phi, b.shape.kappa) == (a.shape.e, a.shape.phi, a.shape.kappa)
     np.testing.assert_array_equal(b.covariance, a.covariance)
     assert b.rms == a.rms
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_band_masks_from_row_tables_equal_the_broadcast_masks(seed):
+    rng = np.random.default_rng(seed)
+    g = PlaneGeometry.from_centre(
+        np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), (0.352, 0.352), 256, 256
+    )
+    # the band partly leaves the frame for odd seeds (the masks then also need inside_frame)
+    point = np.array([30.0, 30.0]) if seed % 2 == 0 else np.array([3.0, 45.0])
+    ref = Reference(point, np.array([math.cos(0.3 * seed), math.sin(0.3 * seed)]))
+    shape = ArcShape(rng.uniform(-1, 1), rng.uniform(-0.1, 0.1), 0.0)
+    step = 0.352
+    widths = rng.uniform(1.0, 9.0, 3)
+
+    def half_width(s):
+        hw = widths[0] + widths[1] * s / 40.0
+        # some half widths exactly on a column's |y| (the comparison's boundary)
+        hw[::7] = np.round(hw[::7] / step) * step
+        return hw
+
+    band = straighten_band(g, ref, shape, -2.0, 30.0, half_width, 10.0, step, 0.704)
+    assert band is not None and band.all_inside == (seed % 2 == 0)
+    k = int(rng.integers(1, 9))
+    tables = column_mask_tables(len(band.y) // 2, k)
+    for gap in (0.0, 1.0, float(np.abs(band.y[3]))):
+        inside, ring = band.masks_by_table(tables, gap, 3)
+        expected_ring = band.outside_mask(gap, 3)
+        expected_ring[:, :k] = False
+        expected_ring[:, -k:] = False
+        np.testing.assert_array_equal(inside, band.band_mask())
+        np.testing.assert_array_equal(ring, expected_ring)

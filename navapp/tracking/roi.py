@@ -29,6 +29,7 @@ from navapp.tracking.curve import ArcShape, Reference
 __all__ = [
     "StraightBand",
     "band_half_width",
+    "column_mask_tables",
     "lateral_offset",
     "line_lateral_offset",
     "sample_across",
@@ -221,6 +222,30 @@ class StraightBand:
             mask &= self.inside_frame[::every]
         return mask
 
+    def masks_by_table(
+        self, tables: tuple[np.ndarray, np.ndarray], extra_mm: float, every: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``band_mask()`` and ``outside_mask(extra_mm, every)`` with its first and last
+        ``k`` columns cleared, from :func:`column_mask_tables` ``tables`` of this band's
+        column count and that ``k``: the same masks, each row copied from a table.
+
+        The columns ``y = j step`` (``|j| <= n``, :func:`straighten_band`'s) are symmetric
+        and ``|y|`` grows away from the centre, so a row's mask only depends on how many
+        of ``|y|``'s distinct values lie within its half width (one ``searchsorted``):
+        a gather of table rows instead of a broadcast comparison of every sample.
+        """
+        inside_t, ring_t = tables
+        n = len(self.y) // 2
+        half = self._abs_y[n:]  # 0, step, 2 step, ... ascending
+        inside = inside_t.take(half.searchsorted(self.half_width, side="right"), axis=0)
+        ring = ring_t.take(
+            half.searchsorted(self.half_width[::every] + extra_mm, side="right"), axis=0
+        )
+        if not self.all_inside:
+            inside &= self.inside_frame
+            ring &= self.inside_frame[::every]
+        return inside, ring
+
     @_cached
     def _abs_y(self) -> np.ndarray:
         return np.abs(self.y)
@@ -286,6 +311,24 @@ class StraightBand:
             return line_lateral_offset(self.shape, other, self.s)
         centre, tang = self.centre_local
         return lateral_offset(centre, tang, other, self.s)
+
+
+def column_mask_tables(n_half: int, edge: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row tables (n_half + 2, 2 n_half + 1) bool for :meth:`StraightBand.masks_by_table`.
+
+    Row ``m`` of the first: the columns ``|j| < m`` (``j = -n_half .. n_half``, the
+    centre at ``n_half``); of the second: ``|j| >= m`` and at least ``edge`` columns
+    from both ends.
+    """
+    n_cols = 2 * n_half + 1
+    rank = np.abs(np.arange(n_cols) - n_half)
+    m = np.arange(n_half + 2)[:, None]
+    inside = rank[None, :] < m
+    ring = rank[None, :] >= m
+    if edge > 0:
+        ring[:, :edge] = False
+        ring[:, -edge:] = False
+    return inside, ring
 
 
 def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.ndarray:

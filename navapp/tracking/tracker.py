@@ -63,6 +63,7 @@ from navapp.tracking.result import TipSource, TrackResult, TrackStatus
 from navapp.tracking.roi import (
     StraightBand,
     band_half_width,
+    column_mask_tables,
     lateral_offset,
     line_lateral_offset,
     sample_across,
@@ -327,6 +328,8 @@ class NeedleTracker:
         self._entry_starts: list[float] = []
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
+        # the band masks' row tables per (column count, cleared edge columns), read only
+        self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's column offsets (mm) per (half count, step), read only
         self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
@@ -611,16 +614,19 @@ class NeedleTracker:
             response[~band.inside_frame] = 0.0
         # local background: the band's surroundings, clear of the shifted-edge columns,
         # every third row (only those rows of the mask are built)
-        ring = band.outside_mask(c.background_gap_mm, 3)
-        ring[:, :k] = False
-        ring[:, -k:] = False
+        n_cols = len(band.y)
+        tables = self._mask_tables.get((n_cols, k))
+        if tables is None:  # the same column count most frames: built once per count
+            tables = column_mask_tables(n_cols // 2, k)
+            self._mask_tables[(n_cols, k)] = tables
+        inside, ring = band.masks_by_table(tables, c.background_gap_mm, 3)
         samples = response[::3][ring]
         if samples.size < 20:
             return None
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
         if not level.usable:
             return None
-        cand = band.band_mask()
+        cand = inside
         cand &= response > level.level
         # flat indices: numpy's 1-D nonzero is several times faster than the 2-D one
         flat = cand.reshape(-1).nonzero()[0]
