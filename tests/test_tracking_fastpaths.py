@@ -147,3 +147,18 @@ def test_band_masks_from_row_tables_equal_the_broadcast_masks(seed):
         expected_ring[:, -k:] = False
         np.testing.assert_array_equal(inside, band.band_mask())
         np.testing.assert_array_equal(ring, expected_ring)
+
+
+def test_column_extremes_equal_the_short_axis_reductions():
+    from navapp.tracking.tracker import _column_extreme
+
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(40, 9)).astype(np.float32)
+    values[5, 2] = np.nan
+    for start, stop in ((0, 1), (0, 3), (2, 7), (4, 9)):
+        np.testing.assert_array_equal(
+            _column_extreme(np.minimum, values, start, stop), values[:, start:stop].min(axis=1)
+        )
+        np.testing.assert_array_equal(
+            _column_extreme(np.maximum, values, start, stop), values[:, start:stop].max(axis=1)
+        )

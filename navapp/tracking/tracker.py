@@ -694,7 +694,7 @@ class NeedleTracker:
             rows_idx = rows_idx[keep]
         if prof.shape[0] < 8:
             return None
-        floor = prof[:, centre].min(axis=1)
+        floor = _column_extreme(np.minimum, prof, centre.start, centre.stop)
         left_lv = median_rows(prof[:, left_cols], finite=True)
         right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
@@ -914,7 +914,7 @@ class NeedleTracker:
             grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         if math.isfinite(float(grid.sum())):
             # the usual case: every sample inside the band
-            prof, nulls = grid[:, :3].max(axis=1), grid[:, 3:]
+            prof, nulls = _column_extreme(np.maximum, grid, 0, 3), grid[:, 3:]
         else:
             prof = grid[:, :3]
             valid = np.isfinite(prof).all(axis=1)
@@ -1358,6 +1358,20 @@ def _along_lines(
         cv2.BORDER_CONSTANT,
         _NAN,
     )
+
+
+def _column_extreme(ufunc, values: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """``values[:, start:stop].min(axis=1)`` (``ufunc`` np.minimum) or ``.max(axis=1)``
+    (np.maximum) of a few columns, (R,): one element-wise call per column instead of a
+    reduction along the short axis, which numpy runs as one short loop per row (several
+    times slower here); the same values (a minimum or maximum does not round, NaN
+    propagates either way)."""
+    if stop - start < 2:
+        return ufunc.reduce(values[:, start:stop], axis=1)
+    out = ufunc(values[:, start], values[:, start + 1])
+    for j in range(start + 2, stop):
+        ufunc(out, values[:, j], out=out)
+    return out
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
