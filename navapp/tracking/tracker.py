@@ -328,6 +328,7 @@ class NeedleTracker:
         self._entry_starts: list[float] = []
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
+        self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's column offsets (mm) per (half count, step), read only
@@ -471,9 +472,10 @@ class NeedleTracker:
             du, dv, _, _ = detection.shape.pose_plane(prior.reference, fused_arc)
             detection_tip_px = np.array([du / sc, dv / sr])
         tip_u, tip_v, tan_u, tan_v = shape.pose_plane(prior.reference, fused_arc)
-        tip_px = np.array([tip_u / sc, tip_v / sr])
+        tip_col, tip_row = tip_u / sc, tip_v / sr
+        tip_px = np.array([tip_col, tip_row])
         lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
-            tip_px[0], tip_px[1], margin=-20.0
+            tip_col, tip_row, margin=-20.0
         )
         detection_model = (
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
@@ -492,10 +494,19 @@ class NeedleTracker:
                 depth,
                 (time.perf_counter() - t0) * 1000.0,
             )
-        tip_lps = (
-            geometry.origin + tip_u * geometry.row_direction + tip_v * geometry.column_direction
+        # origin + u row_direction + v column_direction and the tangent's image, per
+        # component in floats: the same IEEE products and sums as numpy's element-wise ones
+        (ox, oy, oz), (rx, ry, rz), (cx, cy, cz) = self._plane_axes(geometry)
+        tip_lps = np.array(
+            [
+                ox + tip_u * rx + tip_v * cx,
+                oy + tip_u * ry + tip_v * cy,
+                oz + tip_u * rz + tip_v * cz,
+            ]
         )
-        direction = tan_u * geometry.row_direction + tan_v * geometry.column_direction
+        direction = np.array(
+            [tan_u * rx + tan_v * cx, tan_u * ry + tan_v * cy, tan_u * rz + tan_v * cz]
+        )
         norm = math.sqrt(float(direction @ direction))  # np.linalg.norm's value
         if math.isfinite(norm) and norm >= 1e-12:
             direction = direction / norm
@@ -516,6 +527,20 @@ class NeedleTracker:
             (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
+
+    def _plane_axes(self, geometry: PlaneGeometry) -> tuple:
+        """``geometry``'s origin, row and column directions as tuples of floats (LPS),
+        kept for the last geometry seen (the same plane frame after frame)."""
+        cached = self._axes_cache
+        if cached is not None and cached[0] is geometry:
+            return cached[1]
+        axes = (
+            tuple(geometry.origin.tolist()),
+            tuple(geometry.row_direction.tolist()),
+            tuple(geometry.column_direction.tolist()),
+        )
+        self._axes_cache = (geometry, axes)
+        return axes
 
     def _maybe_reinitialise(self, z: np.ndarray, R: np.ndarray, n: int) -> bool:
         """Restart the shape from the detections after ``reinit_after`` consistent rejections.
