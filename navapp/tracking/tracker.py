@@ -65,6 +65,7 @@ from navapp.tracking.result import TipSource, TrackResult, TrackStatus
 from navapp.tracking.roi import (
     StraightBand,
     band_half_width,
+    column_mask_tables,
     lateral_offset,
     line_lateral_offset,
     sample_across,
@@ -361,6 +362,9 @@ class NeedleTracker:
         self._entry_starts: list[float] = []
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
+        self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
+        # the band masks' row tables per (column count, cleared edge columns), read only
+        self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's column offsets (mm) per (half count, step), read only
         self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
@@ -376,6 +380,11 @@ class NeedleTracker:
         lo = float(self._quality_lateral.min())
         cols = np.rint((self._quality_lateral - lo) / fine).astype(np.intp)
         if np.allclose(lo + cols * fine, self._quality_lateral, atol=1e-9):
+            # the coarsest power-of-two multiple of the grid that still holds every
+            # offset (0.2 mm for the defaults: half the columns of the 0.1 mm grid)
+            while cols.any() and not (cols % 2).any():
+                cols //= 2
+                fine *= 2.0
             self._quality_grid = (lo, fine, int(cols.max()) + 1, cols)
         else:
             self._quality_grid = None
@@ -503,9 +512,10 @@ class NeedleTracker:
             du, dv, _, _ = detection.shape.pose_plane(prior.reference, fused_arc)
             detection_tip_px = np.array([du / sc, dv / sr])
         tip_u, tip_v, tan_u, tan_v = shape.pose_plane(prior.reference, fused_arc)
-        tip_px = np.array([tip_u / sc, tip_v / sr])
+        tip_col, tip_row = tip_u / sc, tip_v / sr
+        tip_px = np.array([tip_col, tip_row])
         lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
-            tip_px[0], tip_px[1], margin=-20.0
+            tip_col, tip_row, margin=-20.0
         )
         detection_model = (
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
@@ -524,10 +534,19 @@ class NeedleTracker:
                 depth,
                 (time.perf_counter() - t0) * 1000.0,
             )
-        tip_lps = (
-            geometry.origin + tip_u * geometry.row_direction + tip_v * geometry.column_direction
+        # origin + u row_direction + v column_direction and the tangent's image, per
+        # component in floats: the same IEEE products and sums as numpy's element-wise ones
+        (ox, oy, oz), (rx, ry, rz), (cx, cy, cz) = self._plane_axes(geometry)
+        tip_lps = np.array(
+            [
+                ox + tip_u * rx + tip_v * cx,
+                oy + tip_u * ry + tip_v * cy,
+                oz + tip_u * rz + tip_v * cz,
+            ]
         )
-        direction = tan_u * geometry.row_direction + tan_v * geometry.column_direction
+        direction = np.array(
+            [tan_u * rx + tan_v * cx, tan_u * ry + tan_v * cy, tan_u * rz + tan_v * cz]
+        )
         norm = math.sqrt(float(direction @ direction))  # np.linalg.norm's value
         if math.isfinite(norm) and norm >= 1e-12:
             direction = direction / norm
@@ -548,6 +567,20 @@ class NeedleTracker:
             (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
+
+    def _plane_axes(self, geometry: PlaneGeometry) -> tuple:
+        """``geometry``'s origin, row and column directions as tuples of floats (LPS),
+        kept for the last geometry seen (the same plane frame after frame)."""
+        cached = self._axes_cache
+        if cached is not None and cached[0] is geometry:
+            return cached[1]
+        axes = (
+            tuple(geometry.origin.tolist()),
+            tuple(geometry.row_direction.tolist()),
+            tuple(geometry.column_direction.tolist()),
+        )
+        self._axes_cache = (geometry, axes)
+        return axes
 
     def _maybe_reinitialise(self, z: np.ndarray, R: np.ndarray, n: int) -> bool:
         """Restart the shape from the detections after ``reinit_after`` consistent rejections.
@@ -646,16 +679,19 @@ class NeedleTracker:
             response[~band.inside_frame] = 0.0
         # local background: the band's surroundings, clear of the shifted-edge columns,
         # every third row (only those rows of the mask are built)
-        ring = band.outside_mask(c.background_gap_mm, 3)
-        ring[:, :k] = False
-        ring[:, -k:] = False
+        n_cols = len(band.y)
+        tables = self._mask_tables.get((n_cols, k))
+        if tables is None:  # the same column count most frames: built once per count
+            tables = column_mask_tables(n_cols // 2, k)
+            self._mask_tables[(n_cols, k)] = tables
+        inside, ring = band.masks_by_table(tables, c.background_gap_mm, 3)
         samples = response[::3][ring]
         if samples.size < 20:
             return None
         level = darkness_level(samples, noise_factor=c.noise_factor, quantile=c.background_quantile)
         if not level.usable:
             return None
-        cand = band.band_mask()
+        cand = inside
         cand &= response > level.level
         # flat indices: numpy's 1-D nonzero is several times faster than the 2-D one
         flat = cand.reshape(-1).nonzero()[0]
@@ -723,7 +759,7 @@ class NeedleTracker:
             rows_idx = rows_idx[keep]
         if prof.shape[0] < 8:
             return None
-        floor = prof[:, centre].min(axis=1)
+        floor = _column_extreme(np.minimum, prof, centre.start, centre.stop)
         left_lv = median_rows(prof[:, left_cols], finite=True)
         right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
@@ -943,7 +979,7 @@ class NeedleTracker:
             grid = self._along(band, response, y_fit, self._quality_lateral, rows)
         if math.isfinite(float(grid.sum())):
             # the usual case: every sample inside the band
-            prof, nulls = grid[:, :3].max(axis=1), grid[:, 3:]
+            prof, nulls = _column_extreme(np.maximum, grid, 0, 3), grid[:, 3:]
         else:
             prof = grid[:, :3]
             valid = np.isfinite(prof).all(axis=1)
@@ -1414,6 +1450,20 @@ def _along_lines(
         cv2.BORDER_CONSTANT,
         _NAN,
     )
+
+
+def _column_extreme(ufunc, values: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """``values[:, start:stop].min(axis=1)`` (``ufunc`` np.minimum) or ``.max(axis=1)``
+    (np.maximum) of a few columns, (R,): one element-wise call per column instead of a
+    reduction along the short axis, which numpy runs as one short loop per row (several
+    times slower here); the same values (a minimum or maximum does not round, NaN
+    propagates either way)."""
+    if stop - start < 2:
+        return ufunc.reduce(values[:, start:stop], axis=1)
+    out = ufunc(values[:, start], values[:, start + 1])
+    for j in range(start + 2, stop):
+        ufunc(out, values[:, j], out=out)
+    return out
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
