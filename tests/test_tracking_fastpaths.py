@@ -142,7 +142,7 @@ def test_band_masks_from_row_tables_equal_the_broadcast_masks(seed):
     tables = column_mask_tables(len(band.y) // 2, k)
     for gap in (0.0, 1.0, float(np.abs(band.y[3]))):
         inside, ring = band.masks_by_table(tables, gap, 3)
-        expected_ring = band.outside_mask(gap, 3)
+        expected_ring = ~band.band_mask(gap)[::3] & band.inside_frame[::3]
         expected_ring[:, :k] = False
         expected_ring[:, -k:] = False
         np.testing.assert_array_equal(inside, band.band_mask())

@@ -7,7 +7,6 @@ from navapp.tracking.stats import (
     median_rows,
     percentile,
     percentile_columns,
-    percentile_rows_inplace,
     percentiles,
 )
 
@@ -71,10 +70,21 @@ def test_percentiles_of_nothing_is_an_error():
 
 
 @pytest.mark.parametrize("n", [1, 2, 45, 64, 65, 300])
-def test_percentile_rows_inplace_is_percentile_of_each_row(n):
+def test_percentile_columns_in_place_of_a_transpose_is_percentile_of_each_row(n):
     a = np.random.default_rng(n).normal(size=(9, n)).astype(np.float32)
     expected = [percentile(row, 50.0) for row in a]
     cols = percentile_columns(a.T, 37.0)
-    out = percentile_rows_inplace(a.astype(np.float64), 50.0)
+    out = percentile_columns(a.astype(np.float64).T, 50.0, overwrite_input=True)
     assert out.tolist() == expected
-    np.testing.assert_array_equal(percentile_rows_inplace(a.T.T.copy(), 37.0), cols)
+    np.testing.assert_array_equal(percentile_columns(a.copy().T, 37.0, overwrite_input=True), cols)
+
+
+@pytest.mark.parametrize("k", [1, 2, 7, 16, 17, 30])
+def test_median_rows_in_place_equals_the_copying_median(k):
+    a = np.random.default_rng(k).normal(size=(11, k))
+    a[3, k // 2] = np.nan
+    expected = median_rows(a)
+    scratch = a.copy()
+    out = median_rows(scratch, overwrite_input=True)
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(np.sort(scratch, axis=1), np.sort(a, axis=1))

@@ -352,7 +352,7 @@ class ArcFit:
     inliers: np.ndarray
     s: np.ndarray
     lateral: np.ndarray
-    inlier_extent: float | None = None
+    inlier_extent: float
 
 
 def fit_arc(

@@ -209,24 +209,14 @@ class StraightBand:
 
     def band_mask(self, extra_mm: float = 0.0) -> np.ndarray:
         """(R, C) bool: inside the band widened by ``extra_mm`` (and inside the frame)."""
-        hw = self.half_width if extra_mm == 0.0 else self.half_width + extra_mm
-        mask = self._abs_y[None, :] <= hw[:, None]
+        mask = self._abs_y[None, :] <= (self.half_width + extra_mm)[:, None]
         return mask if self.all_inside else mask & self.inside_frame
-
-    def outside_mask(self, extra_mm: float, every: int = 1) -> np.ndarray:
-        """(R', C) bool of every ``every``-th row: outside the band widened by ``extra_mm``
-        and inside the frame (``band_mask(extra_mm)``'s complement within the frame, on
-        ``[::every]`` of its rows, without building the other rows)."""
-        mask = self._abs_y[None, :] > (self.half_width[::every] + extra_mm)[:, None]
-        if not self.all_inside:
-            mask &= self.inside_frame[::every]
-        return mask
 
     def masks_by_table(
         self, tables: tuple[np.ndarray, np.ndarray], extra_mm: float, every: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``band_mask()`` and ``outside_mask(extra_mm, every)`` with its first and last
-        ``k`` columns cleared, from :func:`column_mask_tables` ``tables`` of this band's
+        """``band_mask()`` and, on every ``every``-th row, the rest of the frame outside
+        ``band_mask(extra_mm)`` with its first and last ``k`` columns cleared, from :func:`column_mask_tables` ``tables`` of this band's
         column count and that ``k``: the same masks, each row copied from a table.
 
         The columns ``y = j step`` (``|j| <= n``, :func:`straighten_band`'s) are symmetric

@@ -16,7 +16,6 @@ __all__ = [
     "percentile",
     "percentile_columns",
     "percentile_list",
-    "percentile_rows_inplace",
     "percentiles",
 ]
 
@@ -41,26 +40,16 @@ def _sorted_copy(a: np.ndarray, values) -> np.ndarray:
     return a
 
 
-def percentile(values: np.ndarray, q: float) -> float:
-    """:func:`percentiles` of one ``q`` as a float (no (1,) array around it)."""
-    a = np.asarray(values).ravel()
-    n = a.size
-    if n == 0 or n > _SORT_PERCENTILES_BELOW:
-        return float(percentiles(a, (q,))[0])
-    last = n - 1
-    if n <= _PYTHON_SORT_BELOW:
-        part = sorted(a.tolist())
-    else:
-        part = _sorted_copy(a, values)
-    pos = float(q) * last / 100.0
-    lo = min(int(pos), last)
-    t = pos - lo
-    x0 = float(part[lo])
-    if t == 0.0:
-        return x0
-    x1 = float(part[min(lo + 1, last)])
+def _lerp(x0, x1, t: float):
+    """numpy's linear interpolation between the order statistics ``x0`` and ``x1``
+    (floats or arrays) at the fraction ``t`` (monotone in ``t``)."""
     d = x1 - x0
     return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """:func:`percentiles` of one ``q`` as a float (no (1,) array around it)."""
+    return percentile_list(values, (q,))[0]
 
 
 def percentiles(values: np.ndarray, qs) -> np.ndarray:
@@ -99,29 +88,30 @@ def percentile_list(values: np.ndarray, qs) -> list[float]:
         if t == 0.0:
             out.append(x0)
             continue
-        x1 = float(part[min(lo + 1, last)])
-        d = x1 - x0
-        out.append(x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t)
+        out.append(_lerp(x0, float(part[min(lo + 1, last)]), t))
     return out
 
 
-def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
+def median_rows(
+    values: np.ndarray, *, finite: bool = False, overwrite_input: bool = False
+) -> np.ndarray:
     """Median (R,) of every row of ``values`` (R, K), float64; NaN for rows holding a NaN.
 
     Same as ``np.median(values, axis=1)``. ``finite=True``: the caller guarantees no
-    NaN (the check is skipped).
+    NaN (the check is skipped). ``overwrite_input=True``: ``values`` (an array) is the
+    caller's scratch, reordered within its rows instead of copied (as in ``np.median``).
     """
     a = np.asarray(values)
     r, k = a.shape
     if k == 0:
         return np.full(r, np.nan)
     mid = k // 2
+    part = a if overwrite_input else a.copy()
     if k <= _SORT_BELOW:
         # a full sort of a few columns beats np.partition's selection set-up
-        part = a.copy()
         part.sort(axis=1)
     else:
-        part = np.partition(a, [mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
+        part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
     if k % 2:
         out = part[:, mid].astype(np.float64)
     else:
@@ -133,41 +123,25 @@ def median_rows(values: np.ndarray, *, finite: bool = False) -> np.ndarray:
     return out
 
 
-def percentile_columns(values: np.ndarray, q: float) -> np.ndarray:
+def percentile_columns(
+    values: np.ndarray, q: float, *, overwrite_input: bool = False
+) -> np.ndarray:
     """The ``q``-th percentile (C,) of every column of ``values`` (R, C) (finite), float64.
 
-    Same as ``np.percentile(values, q, axis=0)``.
+    Same as ``np.percentile(values, q, axis=0)``. ``overwrite_input=True``: ``values``
+    (an array, e.g. the transpose of the caller's scratch, whose columns are then
+    contiguous) is reordered within its columns instead of copied.
     """
     a = np.asarray(values)
     n = a.shape[0]
     pos = float(q) * (n - 1) / 100.0
     lo = int(np.floor(pos))
     hi = min(lo + 1, n - 1)
+    part = a if overwrite_input else a.copy()
     if n <= _SORT_COLUMNS_BELOW:
         # a sort of a few hundred rows beats np.partition's selection set-up
-        part = a.copy()
         part.sort(axis=0)
     else:
-        part = np.partition(a, sorted({lo, hi}), axis=0)
-    x0 = part[lo].astype(np.float64)
-    x1 = part[hi].astype(np.float64)
-    # numpy's linear interpolation (monotone in t), its branch chosen once for all columns
-    t = pos - lo
-    d = x1 - x0
-    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
-
-
-def percentile_rows_inplace(values: np.ndarray, q: float) -> np.ndarray:
-    """The ``q``-th percentile (K,) of every row of ``values`` (K, R) (finite), float64,
-    sorting ``values`` in place (the caller's scratch array): :func:`percentile_columns`
-    of its transpose, the same values."""
-    n = values.shape[1]
-    pos = float(q) * (n - 1) / 100.0
-    lo = int(np.floor(pos))
-    hi = min(lo + 1, n - 1)
-    values.sort(axis=1)
-    x0 = values[:, lo].astype(np.float64)
-    x1 = values[:, hi].astype(np.float64)
-    t = pos - lo
-    d = x1 - x0
-    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+        part.partition(sorted({lo, hi}), axis=0)
+    # the interpolation's branch is chosen once for all columns
+    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), pos - lo)

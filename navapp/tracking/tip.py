@@ -28,7 +28,7 @@ import numpy as np
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
-from navapp.tracking.stats import percentile
+from navapp.tracking.stats import median_rows, percentile
 
 __all__ = [
     "ArtifactEnd",
@@ -232,20 +232,14 @@ def find_void_end(
     if stop - first < 3:
         return None
     m = stop - first  # candidates j = first .. stop - 1
-    # both windows of every candidate, one copy and one sort: the rows
+    # both windows of every candidate, one copy and one median: the rows
     # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond), cut from the
     # sliding windows of v
     # (np.ndarray over v's buffer: as_strided's Python wrapper costs more than the rest)
     vc = np.ascontiguousarray(v)
     win = np.ndarray((n - width + 1, width), np.float64, vc, 0, (8, 8))
     both = np.concatenate((win[first - b : stop - b], win[first + a : stop + a]))
-    both.sort(axis=1)  # NaN sort last: a row holding one ends with it
-    mid = width // 2
-    if width % 2:
-        med = both[:, mid].copy()
-    else:
-        med = 0.5 * (both[:, mid - 1] + both[:, mid])
-    med[np.isnan(both[:, -1])] = np.nan  # median_rows: NaN for rows holding a NaN
+    med = median_rows(both, overwrite_input=True)  # ``both`` is this call's copy
     before, beyond = med[:m], med[m:]
     stepv = beyond - before
     if not math.isfinite(float(stepv.sum())):

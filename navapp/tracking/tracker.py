@@ -81,7 +81,6 @@ from navapp.tracking.stats import (
     percentile,
     percentile_columns,
     percentile_list,
-    percentile_rows_inplace,
 )
 from navapp.tracking.tip import (
     ArtifactEnd,
@@ -698,12 +697,7 @@ class NeedleTracker:
         if len(flat) < 10:
             return None
         rows_i, cols_i = np.divmod(flat, cand.shape[1])
-        if band.is_straight:
-            # homogeneous rows (x, y, 1) (3, N): the Hough and the line fit use them as is
-            local_h = band.to_local_h(rows_i, cols_i)
-            local = local_h[:2].T
-        else:
-            local_h, local = None, band.to_local(rows_i, cols_i)
+        local, local_h = _local_points(band, rows_i, cols_i)
         weights = (response.reshape(-1)[flat] - level.level).astype(np.float64)
         peak = self._hough(local, weights, shape, se, sp, sk, P, local_h)
         if peak is None:
@@ -807,8 +801,7 @@ class NeedleTracker:
         if good.sum() < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
-        local_h = band.to_local_h(rows_idx[good], cols) if band.is_straight else None
-        local = local_h[:2].T if local_h is not None else band.to_local(rows_idx[good], cols)
+        local, local_h = _local_points(band, rows_idx[good], cols)
         weights = None  # one each (the line fit then skips multiplying by ones)
         refit = fit_arc(
             local,
@@ -998,7 +991,7 @@ class NeedleTracker:
             rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
             rows_q[0] = prof
             rows_q[1:] = nulls.T
-            q_all = percentile_rows_inplace(rows_q, c.score_quantile)
+            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True)
             score, null = float(q_all[0]), q_all[1:]
         else:
             null = percentile_columns(nulls, c.score_quantile)
@@ -1013,11 +1006,7 @@ class NeedleTracker:
         self._last_quality = (coverage, snr, score, centre, spread)
         if coverage < c.min_coverage or snr < c.min_snr:
             return None
-        extent = fit.inlier_extent
-        if extent is None:
-            inl_s = fit.s[fit.inliers]
-            extent = float(inl_s.max() - inl_s.min())
-        if extent < c.min_length_mm:
+        if fit.inlier_extent < c.min_length_mm:
             return None
         cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
         return Detection(
@@ -1450,6 +1439,16 @@ def _along_lines(
         cv2.BORDER_CONSTANT,
         _NAN,
     )
+
+
+def _local_points(band: StraightBand, rows, cols) -> tuple[np.ndarray, np.ndarray | None]:
+    """Reference coordinates (N, 2) mm of strip positions ``rows``, ``cols`` (N,) and, for
+    a straight band, the same points as homogeneous rows (3, N) (x, y, 1), which the
+    line Hough and the line fit use as they are (else None); the (N, 2) is then a view."""
+    if band.is_straight:
+        local_h = band.to_local_h(rows, cols)
+        return local_h[:2].T, local_h
+    return band.to_local(rows, cols), None
 
 
 def _column_extreme(ufunc, values: np.ndarray, start: int, stop: int) -> np.ndarray:
