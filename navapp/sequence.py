@@ -15,9 +15,14 @@ tracker, the scanner link and the scene.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
+import logging
 import math
+import os
+import secrets
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +71,8 @@ RESULTS_HEADER = (
 )
 RESULT_STATUSES = ("tracked", "predicted", "lost")
 
+_log = logging.getLogger(__name__)
+
 
 class SequenceError(InputError):
     """A sequence folder, frame file, kinematics or truth file that cannot be used."""
@@ -112,96 +119,357 @@ def _dicom_module():
     return pydicom
 
 
+#: Transfer syntaxes whose pixel data are stored as is: their byte count is known from the header.
+_UNCOMPRESSED_SYNTAXES = frozenset(
+    {
+        "1.2.840.10008.1.2",  # implicit VR little endian
+        "1.2.840.10008.1.2.1",  # explicit VR little endian
+        "1.2.840.10008.1.2.2",  # explicit VR big endian
+    }
+)
+_MEDIA_STORAGE_DIRECTORY = "1.2.840.10008.1.3.10"  # a DICOMDIR: an index, not an image
+_PIXEL_DATA_TAGS = (0x7FE00010, 0x7FE00008, 0x7FE00009)  # PixelData, Float, DoubleFloat
+_TAGS = {
+    "ImagePositionPatient": (0x00200032, "(0020,0032)"),
+    "ImageOrientationPatient": (0x00200037, "(0020,0037)"),
+    "PixelSpacing": (0x00280030, "(0028,0030)"),
+    "InstanceNumber": (0x00200013, "(0020,0013)"),
+    "RescaleSlope": (0x00281053, "(0028,1053)"),
+    "RescaleIntercept": (0x00281052, "(0028,1052)"),
+    "TriggerTime": (0x00181060, "(0018,1060)"),
+    "NumberOfFrames": (0x00280008, "(0028,0008)"),
+}
+
+
+def _tag_name(keyword: str) -> str:
+    return f"{keyword} {_TAGS[keyword][1]}"
+
+
+def _text_values(ds, keyword: str) -> list[str] | None:
+    """The values of a text element (DS, IS) of ``ds`` as stripped strings, None when absent.
+
+    The raw bytes are read when pydicom has not converted them yet, so an invalid value
+    becomes this module's one-line message instead of pydicom's validation warnings.
+    """
+    elem = ds.get_item(_TAGS[keyword][0])
+    if elem is None:
+        return None
+    value = elem.value
+    if isinstance(value, bytes | bytearray):
+        text = bytes(value).decode("ascii", errors="replace")
+    elif value is None:
+        text = ""
+    elif isinstance(value, str):
+        text = value
+    elif isinstance(value, list | tuple) or type(value).__name__ == "MultiValue":
+        text = "\\".join(str(getattr(v, "original_string", v)) for v in value)
+    else:
+        text = str(getattr(value, "original_string", value))
+    text = text.strip(" \0")
+    return [] if not text else [v.strip(" \0") for v in text.split("\\")]
+
+
+def _numbers(values: list[str], where: str, count: int) -> list[float]:
+    if len(values) != count:
+        raise SequenceError(f"{where} needs {count} numbers, got {len(values)} ({values!r})")
+    out = []
+    for v in values:
+        try:
+            x = float(v)
+        except ValueError:
+            raise SequenceError(f"{where}: {v!r} is not a number") from None
+        if not math.isfinite(x):
+            raise SequenceError(f"{where}: {v!r} is not a finite number")
+        out.append(x)
+    return out
+
+
+def _image_size(ds, name: str) -> tuple[int, int]:
+    size = []
+    for keyword, tag in (("Rows", "(0028,0010)"), ("Columns", "(0028,0011)")):
+        try:
+            value = ds.get(keyword)
+        except Exception:  # an undecodable binary value
+            value = None
+        if isinstance(value, list | tuple) or type(value).__name__ == "MultiValue":
+            value = value[0] if len(value) == 1 else None
+        if not isinstance(value, int) or value <= 0:
+            raise SequenceError(f"{name}: {keyword} {tag} is missing or not a positive number")
+        size.append(int(value))
+    return size[0], size[1]
+
+
 def _geometry_from_dataset(ds, name: str) -> PlaneGeometry:
     """Plane geometry from classic tags or the Enhanced MR functional groups."""
-    position = getattr(ds, "ImagePositionPatient", None)
-    orientation = getattr(ds, "ImageOrientationPatient", None)
-    spacing = getattr(ds, "PixelSpacing", None)
+    values = {
+        keyword: _text_values(ds, keyword)
+        for keyword in ("ImagePositionPatient", "ImageOrientationPatient", "PixelSpacing")
+    }
     groups = []
     for seq_name in ("PerFrameFunctionalGroupsSequence", "SharedFunctionalGroupsSequence"):
-        seq = getattr(ds, seq_name, None)
+        seq = ds.get(seq_name)
         if seq:
             groups.append(seq[0])
     for group in groups:
-        if position is None and "PlanePositionSequence" in group:
-            position = group.PlanePositionSequence[0].get("ImagePositionPatient")
-        if orientation is None and "PlaneOrientationSequence" in group:
-            orientation = group.PlaneOrientationSequence[0].get("ImageOrientationPatient")
-        if spacing is None and "PixelMeasuresSequence" in group:
-            spacing = group.PixelMeasuresSequence[0].get("PixelSpacing")
-    missing = [
-        tag
-        for tag, value in (
-            ("ImagePositionPatient (0020,0032)", position),
-            ("ImageOrientationPatient (0020,0037)", orientation),
-            ("PixelSpacing (0028,0030)", spacing),
-        )
-        if value is None
-    ]
+        for seq_name, keyword in (
+            ("PlanePositionSequence", "ImagePositionPatient"),
+            ("PlaneOrientationSequence", "ImageOrientationPatient"),
+            ("PixelMeasuresSequence", "PixelSpacing"),
+        ):
+            if values[keyword] is None and group.get(seq_name):
+                values[keyword] = _text_values(group.get(seq_name)[0], keyword)
+    missing = [_tag_name(k) for k, v in values.items() if not v]
     if missing:
         raise SequenceError(f"{name}: no image geometry: missing {', '.join(missing)}")
+    position = _numbers(
+        values["ImagePositionPatient"], f"{name}: {_tag_name('ImagePositionPatient')}", 3
+    )
+    orientation = _numbers(
+        values["ImageOrientationPatient"], f"{name}: {_tag_name('ImageOrientationPatient')}", 6
+    )
+    spacing = _numbers(values["PixelSpacing"], f"{name}: {_tag_name('PixelSpacing')}", 2)
+    for label, cosines in (("row", orientation[:3]), ("column", orientation[3:])):
+        length = math.sqrt(sum(c * c for c in cosines))
+        if abs(length - 1.0) > 1e-3:
+            raise SequenceError(
+                f"{name}: {_tag_name('ImageOrientationPatient')}: the {label} direction "
+                f"cosines {cosines} are not a unit vector (length {length:.4g})"
+            )
+    if not (spacing[0] > 0 and spacing[1] > 0):
+        raise SequenceError(f"{name}: {_tag_name('PixelSpacing')} must be positive, got {spacing}")
+    rows, columns = _image_size(ds, name)
     try:
-        return PlaneGeometry.from_dicom_values(
-            position, orientation, spacing, int(ds.Rows), int(ds.Columns)
-        )
+        return PlaneGeometry.from_dicom_values(position, orientation, spacing, rows, columns)
     except (GeometryError, TypeError, ValueError) as exc:
         raise SequenceError(f"{name}: unusable image geometry: {exc}") from None
 
 
-def _rescaled_pixels(ds, name: str) -> np.ndarray:
+def _instance_number(ds, name: str) -> int:
+    values = _text_values(ds, "InstanceNumber")
+    if values is None:
+        raise SequenceError(f"{name}: missing {_tag_name('InstanceNumber')}")
+    if len(values) != 1:
+        raise SequenceError(
+            f"{name}: {_tag_name('InstanceNumber')} must be one integer, got {values!r}"
+        )
+    text = values[0]
     try:
-        pixels = ds.pixel_array
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if math.isfinite(x) and x.is_integer():
+        return int(x)
+    raise SequenceError(f"{name}: {_tag_name('InstanceNumber')} must be an integer, got {text!r}")
+
+
+def _check_single_grey_frame(ds, name: str) -> None:
+    """Refuse colour and multi-frame images from their header, before decoding them."""
+    samples = ds.get("SamplesPerPixel", 1)
+    if isinstance(samples, int) and samples != 1:
+        photometric = ds.get("PhotometricInterpretation", "")
+        raise SequenceError(
+            f"{name}: a colour image (SamplesPerPixel {samples}, {photometric or 'no'} "
+            "PhotometricInterpretation); a sequence frame is a single-channel MR image"
+        )
+    frames = _text_values(ds, "NumberOfFrames")
+    if frames:
+        n = int(_numbers(frames[:1], f"{name}: {_tag_name('NumberOfFrames')}", 1)[0])
+        if n > 1:
+            raise SequenceError(f"{name}: {n} frames in one file; a sequence frame file holds one")
+
+
+def _check_pixel_data(ds, path: Path) -> None:
+    """The file carries pixel data, and (uncompressed) at least as many bytes as it needs."""
+    if not any(tag in ds for tag in _PIXEL_DATA_TAGS):
+        size = path.stat().st_size if path.exists() else 0
+        raise SequenceError(
+            f"{path}: DICOM file has no pixel data (PixelData (7FE0,0010)); it is not an "
+            f"image or it is truncated ({size} bytes)"
+        )
+    meta = getattr(ds, "file_meta", None)
+    syntax = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
+    if syntax not in _UNCOMPRESSED_SYNTAXES:
+        return
+    try:
+        rows, columns = _image_size(ds, str(path))
+        bits = int(ds.get("BitsAllocated", 16))
+        samples = int(ds.get("SamplesPerPixel", 1))
+    except (SequenceError, TypeError, ValueError):
+        return  # reported with a better message by the geometry or decoding step
+    needed = rows * columns * samples * max(bits, 1) // 8
+    size = path.stat().st_size
+    if size < needed:
+        raise SequenceError(
+            f"{path}: truncated DICOM file: {size} bytes, its {rows}x{columns} "
+            f"{bits}-bit pixel data alone need {needed}"
+        )
+
+
+def _rescale(ds, name: str) -> tuple[float, float]:
+    """RescaleSlope and RescaleIntercept (classic or Enhanced MR), checked."""
+    sources = [ds]
+    groups = ds.get("SharedFunctionalGroupsSequence")
+    if groups and groups[0].get("PixelValueTransformationSequence"):
+        sources.insert(0, groups[0].PixelValueTransformationSequence[0])
+    result = []
+    for keyword, default in (("RescaleSlope", 1.0), ("RescaleIntercept", 0.0)):
+        value = default
+        for source in sources:
+            values = _text_values(source, keyword)
+            if values:
+                value = _numbers(values, f"{name}: {_tag_name(keyword)}", 1)[0]
+                break
+        result.append(value)
+    if result[0] == 0.0:
+        raise SequenceError(
+            f"{name}: {_tag_name('RescaleSlope')} is 0 (every pixel would have one value)"
+        )
+    return result[0], result[1]
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (pydicom's list one plugin per line)."""
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+class _DropDecoderErrors(logging.Filter):
+    """Drops pydicom's decoder-plugin error records (each with a traceback): the
+    :class:`SequenceError` raised for the frame reports the failure in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.name.startswith("pydicom.pixels")
+
+
+@contextlib.contextmanager
+def _quiet_pydicom_decoders():
+    logger = logging.getLogger("pydicom")
+    quiet = _DropDecoderErrors()
+    handlers = [h for h in logging.getLogger().handlers] + list(logger.handlers)
+    for h in handlers:
+        h.addFilter(quiet)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            h.removeFilter(quiet)
+
+
+def _rescaled_pixels(ds, name: str) -> np.ndarray:
+    _check_single_grey_frame(ds, name)
+    slope, intercept = _rescale(ds, name)
+    try:
+        with _quiet_pydicom_decoders():
+            pixels = ds.pixel_array
     except Exception as exc:  # pydicom raises many types for undecodable pixel data
-        raise SequenceError(f"{name}: cannot decode pixel data: {exc}") from None
-    if pixels.ndim == 3:
-        if pixels.shape[0] != 1:
-            raise SequenceError(
-                f"{name}: {pixels.shape[0]} frames in one file; a sequence frame file holds one"
-            )
+        syntax = getattr(getattr(ds, "file_meta", {}).get("TransferSyntaxUID"), "name", "")
+        raise SequenceError(
+            f"{name}: cannot decode pixel data{f' ({syntax})' if syntax else ''}: {_one_line(exc)}"
+        ) from None
+    if pixels.ndim == 3 and pixels.shape[0] == 1:
         pixels = pixels[0]
     if pixels.ndim != 2:
         raise SequenceError(f"{name}: expected a single-channel 2D image, got {pixels.shape}")
-    slope = float(getattr(ds, "RescaleSlope", 1.0) or 1.0)
-    intercept = float(getattr(ds, "RescaleIntercept", 0.0) or 0.0)
-    groups = getattr(ds, "SharedFunctionalGroupsSequence", None)
-    if groups and "PixelValueTransformationSequence" in groups[0]:
-        tr = groups[0].PixelValueTransformationSequence[0]
-        slope = float(tr.get("RescaleSlope", slope))
-        intercept = float(tr.get("RescaleIntercept", intercept))
     out = pixels.astype(np.float32)
     if slope != 1.0 or intercept != 0.0:
-        out = out * np.float32(slope) + np.float32(intercept)
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = out * np.float32(slope) + np.float32(intercept)
+    if not np.isfinite(out).all():
+        raise SequenceError(
+            f"{name}: pixel values are not finite after RescaleSlope {slope:g} and "
+            f"RescaleIntercept {intercept:g}"
+        )
     return out
+
+
+def _trigger_time_s(ds, name: str) -> float | None:
+    values = _text_values(ds, "TriggerTime")
+    if not values:
+        return None
+    try:
+        return _numbers(values, f"{name}: {_tag_name('TriggerTime')}", 1)[0] / 1000.0
+    except SequenceError as exc:
+        _log.warning("%s; the frame's time is left unknown", exc)
+        return None
+
+
+def _dcmread(path: Path, **kwargs):
+    pydicom = _dicom_module()
+    try:
+        return pydicom.dcmread(path, **kwargs)
+    except IsADirectoryError:
+        raise SequenceError(f"{path}: is a folder, not a DICOM file") from None
+    except PermissionError:
+        raise SequenceError(f"{path}: cannot read (permission denied)") from None
+    except pydicom.errors.InvalidDicomError:
+        raise SequenceError(
+            f"{path}: not a DICOM file (no 'DICM' marker after the 128-byte preamble)"
+        ) from None
+    except Exception as exc:  # a corrupt file makes pydicom raise almost anything
+        raise SequenceError(
+            f"{path}: not a readable DICOM file ({type(exc).__name__}: {_one_line(exc)})"
+        ) from None
 
 
 def read_dicom_header(path: str | Path):
     """The DICOM dataset of ``path`` without pixel data; :class:`SequenceError` if not DICOM."""
-    pydicom = _dicom_module()
+    return _dcmread(Path(path), stop_before_pixels=True)
+
+
+@dataclass(frozen=True)
+class FrameHeader:
+    """What :meth:`TrackingSequence.open` checks in a frame file before any pixel is read."""
+
+    path: Path
+    instance: int
+    geometry: PlaneGeometry
+
+
+def read_frame_header(path: str | Path) -> FrameHeader:
+    """Read and check one frame file's header: DICOM, one grey frame, InstanceNumber,
+    geometry, and pixel data present (not truncated, for uncompressed syntaxes).
+
+    Raises :class:`SequenceError` naming the file and the tag at fault.
+    """
     path = Path(path)
-    try:
-        return pydicom.dcmread(path, stop_before_pixels=True)
-    except (pydicom.errors.InvalidDicomError, EOFError, OSError, ValueError) as exc:
-        raise SequenceError(f"{path}: not a readable DICOM file ({exc})") from None
+    return _checked_header(_dcmread(path, defer_size="4 KB"), path)
+
+
+def _checked_header(ds, path: Path) -> FrameHeader:
+    name = str(path)
+    _check_pixel_data(ds, path)
+    _check_single_grey_frame(ds, name)
+    instance = _instance_number(ds, name)
+    geometry = _geometry_from_dataset(ds, name)
+    _rescale(ds, name)
+    return FrameHeader(path, instance, geometry)
+
+
+def read_frame_geometry(path: str | Path) -> PlaneGeometry:
+    """The plane geometry of one frame file, from its header (pixels are not read)."""
+    path = Path(path)
+    return _geometry_from_dataset(read_dicom_header(path), str(path))
 
 
 def read_dicom_frame(path: str | Path) -> Frame:
     """Read one 2D DICOM frame with its geometry and rescaled pixels."""
-    pydicom = _dicom_module()
     path = Path(path)
-    try:
-        ds = pydicom.dcmread(path)
-    except (pydicom.errors.InvalidDicomError, EOFError, OSError, ValueError) as exc:
-        raise SequenceError(f"{path}: not a readable DICOM file ({exc})") from None
-    if "PixelData" not in ds:
-        raise SequenceError(f"{path}: DICOM file has no pixel data")
-    geometry = _geometry_from_dataset(ds, str(path))
-    pixels = _rescaled_pixels(ds, str(path))
-    instance = int(getattr(ds, "InstanceNumber", 0) or 0)
-    time_s = None
-    trigger = getattr(ds, "TriggerTime", None)
-    if trigger not in (None, ""):
-        time_s = float(trigger) / 1000.0
-    return Frame(pixels, geometry, instance=instance, time_s=time_s, source=str(path))
+    ds = _dcmread(path)
+    name = str(path)
+    _check_pixel_data(ds, path)
+    geometry = _geometry_from_dataset(ds, name)
+    pixels = _rescaled_pixels(ds, name)
+    if pixels.shape != geometry.shape:
+        raise SequenceError(
+            f"{name}: decoded pixels are {pixels.shape[0]}x{pixels.shape[1]} but Rows/Columns "
+            f"say {geometry.rows}x{geometry.columns}"
+        )
+    instance = _instance_number(ds, name) if ds.get_item(_TAGS["InstanceNumber"][0]) else 0
+    time_s = _trigger_time_s(ds, name)
+    return Frame(pixels, geometry, instance=instance, time_s=time_s, source=name)
 
 
 @dataclass(frozen=True)
@@ -455,15 +723,25 @@ def parse_kinematics(data, source: str = "kinematics.json") -> Kinematics:
 
 def _load_json(path: Path):
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise SequenceError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise SequenceError(f"{path}: is a folder, not a JSON file") from None
     except OSError as exc:
         raise SequenceError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise SequenceError(
+            f"{path}: not UTF-8 text (byte {exc.start}: {raw[exc.start : exc.start + 1]!r})"
+        ) from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise SequenceError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise SequenceError(f"{path}: not usable JSON (nested too deeply)") from None
 
 
 def load_kinematics(path: str | Path) -> Kinematics:
@@ -521,11 +799,15 @@ def parse_truth(data, source: str = "truth.json") -> Truth:
     if not isinstance(raw, list):
         raise SequenceError(f"{source}: field 'frames' must be a list")
     frames = []
+    seen: set[int] = set()
     for i, item in enumerate(raw):
         where = f"{source}: frames[{i}]"
         inst = _field(item, "instance", where)
         if isinstance(inst, bool) or not isinstance(inst, int):
             raise SequenceError(f"{where}.instance: expected an integer, got {inst!r}")
+        if inst in seen:
+            raise SequenceError(f"{where}.instance: duplicate instance {inst}")
+        seen.add(inst)
         tip = _vector3(_field(item, "tip", where), f"{where}.tip")
         direction = _vector3(_field(item, "direction", where), f"{where}.direction", unit=True)
         visible = item.get("visible", True)
@@ -547,6 +829,16 @@ def write_truth(path: str | Path, truth: Truth) -> Path:
 
 
 # ------------------------------------------------------------------------- sequence
+def _frame_header_or_index(path: Path) -> FrameHeader | None:
+    """The checked header of a frame file, or None for a DICOMDIR (an index of files)."""
+    ds = _dcmread(path, defer_size="4 KB")  # large values (the pixels) stay on disk
+    meta = getattr(ds, "file_meta", None)
+    sop_class = str(meta.get("MediaStorageSOPClassUID", "")) if meta is not None else ""
+    if sop_class == _MEDIA_STORAGE_DIRECTORY or "DirectoryRecordSequence" in ds:
+        return None
+    return _checked_header(ds, path)
+
+
 @dataclass(frozen=True)
 class TrackingSequence:
     """An opened sequence folder: kinematics, optional truth, frame files in InstanceNumber order.
@@ -562,28 +854,47 @@ class TrackingSequence:
 
     @classmethod
     def open(cls, folder: str | Path) -> TrackingSequence:
+        """Open ``folder`` and check every frame file's header (not its pixels).
+
+        Hidden files (``.DS_Store``, ``._name`` AppleDouble files) and a DICOMDIR index
+        in ``frames/`` are skipped with a logged warning; any other file that is not a
+        usable frame raises :class:`SequenceError` naming it.
+        """
         folder = Path(folder)
         if not folder.is_dir():
-            raise SequenceError(f"{folder}: not a sequence folder (no such directory)")
+            what = "a file, not a folder" if folder.exists() else "no such directory"
+            raise SequenceError(f"{folder}: not a sequence folder ({what})")
         frames_dir = folder / "frames"
         if not frames_dir.is_dir():
             raise SequenceError(f"{folder}: no 'frames' folder")
         kinematics = load_kinematics(folder / "kinematics.json")
         truth_path = folder / "truth.json"
         truth = load_truth(truth_path) if truth_path.exists() else None
+        try:
+            paths = sorted(p for p in frames_dir.iterdir() if p.is_file())
+        except OSError as exc:
+            raise SequenceError(f"{frames_dir}: cannot list the folder ({exc.strerror})") from None
         entries = []
-        for path in sorted(p for p in frames_dir.iterdir() if p.is_file()):
-            ds = read_dicom_header(path)
-            if "InstanceNumber" not in ds:
-                raise SequenceError(f"{path}: missing InstanceNumber (0020,0013)")
-            entries.append((int(ds.InstanceNumber), path))
+        for path in paths:
+            if path.name.startswith("."):
+                _log.warning("%s: skipped (a hidden file, not a frame)", path)
+                continue
+            header = _frame_header_or_index(path)
+            if header is None:
+                _log.warning("%s: skipped (a DICOMDIR index, not a frame)", path)
+                continue
+            entries.append((header.instance, path))
         if not entries:
             raise SequenceError(f"{frames_dir}: no frame files")
         entries.sort(key=lambda e: e[0])
-        instances = [e[0] for e in entries]
-        dupes = sorted({i for i in instances if instances.count(i) > 1})
-        if dupes:
-            raise SequenceError(f"{frames_dir}: duplicate InstanceNumber {dupes[:5]}")
+        first_file: dict[int, Path] = {}
+        for inst, path in entries:
+            if inst in first_file:
+                raise SequenceError(
+                    f"{frames_dir}: duplicate InstanceNumber {inst} "
+                    f"({first_file[inst].name} and {path.name})"
+                )
+            first_file[inst] = path
         for inst, path in entries:
             if inst not in kinematics._by_instance:
                 raise SequenceError(
@@ -660,53 +971,164 @@ def _fmt(v) -> str:
     return "" if v is None else f"{float(v):.6g}"
 
 
-def write_results(path: str | Path, rows: Sequence[ResultRow]) -> Path:
-    """Write results.csv with the spec's header, one row per frame in order."""
+def write_text_atomically(path: str | Path, text: str, what: str = "file") -> Path:
+    """Write ``text`` to ``path`` so that a failure leaves the old file as it was.
+
+    The text goes to a temporary file next to ``path`` that replaces it only once
+    complete; a missing parent folder is created. A path that is not a regular file
+    (``/dev/stdout``, a pipe) is written directly. Raises :class:`SequenceError` naming
+    the path when it cannot be written.
+    """
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(RESULTS_HEADER)
-        for r in rows:
-            tip = r.tip_lps if r.tip_lps is not None else (None, None, None)
-            px = r.tip_pixel if r.tip_pixel is not None else (None, None)
-            d = r.direction_lps if r.direction_lps is not None else (None, None, None)
-            writer.writerow(
-                [
-                    r.instance,
-                    r.status,
-                    *map(_fmt, tip),
-                    *map(_fmt, px),
-                    *map(_fmt, d),
-                    f"{r.time_ms:.4f}",
-                ]
-            )
+    try:
+        if path.exists() and not path.is_file():
+            if path.is_dir():
+                raise SequenceError(f"{path}: is a folder; give the {what} to write")
+            with path.open("w", encoding="utf-8", newline="") as fh:
+                fh.write(text)
+            return path
+        parent = path.parent
+        if parent.exists() and not parent.is_dir():
+            raise SequenceError(f"{path}: cannot write the {what}: {parent} is not a folder")
+        parent.mkdir(parents=True, exist_ok=True)
+        # created like any new file (mode 0o666 less the umask), never over another one
+        tmp = parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    except OSError as exc:
+        raise SequenceError(f"{path}: cannot write the {what} ({exc.strerror or exc})") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if path.exists():
+            os.chmod(tmp, path.stat().st_mode & 0o7777)
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise SequenceError(f"{path}: cannot write the {what} ({exc.strerror or exc})") from None
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 
+def results_csv_text(rows: Sequence[ResultRow]) -> str:
+    """results.csv's text: the spec's header, then one row per frame in order."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\r\n")
+    writer.writerow(RESULTS_HEADER)
+    for r in rows:
+        tip = r.tip_lps if r.tip_lps is not None else (None, None, None)
+        px = r.tip_pixel if r.tip_pixel is not None else (None, None)
+        d = r.direction_lps if r.direction_lps is not None else (None, None, None)
+        writer.writerow(
+            [
+                r.instance,
+                r.status,
+                *map(_fmt, tip),
+                *map(_fmt, px),
+                *map(_fmt, d),
+                f"{r.time_ms:.4f}",
+            ]
+        )
+    return buffer.getvalue()
+
+
+def write_results(path: str | Path, rows: Sequence[ResultRow]) -> Path:
+    """Write results.csv with the spec's header, one row per frame in order.
+
+    The file is replaced only once complete (see :func:`write_text_atomically`): a
+    failure leaves an existing results.csv untouched.
+    """
+    return write_text_atomically(path, results_csv_text(rows), "results.csv")
+
+
+_RESULT_GROUPS = (
+    ("tip_x,tip_y,tip_z", 2, 5),
+    ("tip_col,tip_row", 5, 7),
+    ("dir_x,dir_y,dir_z", 7, 10),
+)
+
+
+def _result_row(rec: list[str]) -> ResultRow:
+    """One parsed results.csv record; ValueError (SequenceError) names the field at fault."""
+    try:
+        instance = int(rec[0])
+    except ValueError:
+        raise SequenceError(f"instance: expected an integer, got {rec[0]!r}") from None
+    status = rec[1].strip()
+    groups = []
+    for names, lo, hi in _RESULT_GROUPS:
+        texts = [x.strip() for x in rec[lo:hi]]
+        if all(t == "" for t in texts):
+            groups.append(None)
+            continue
+        values = []
+        for name, t in zip(names.split(","), texts, strict=True):
+            if t == "":
+                raise SequenceError(f"{name} is empty while {names} has values")
+            try:
+                x = float(t)
+            except ValueError:
+                raise SequenceError(f"{name}: {t!r} is not a number") from None
+            if not math.isfinite(x):
+                raise SequenceError(f"{name}: {t!r} is not a finite number")
+            values.append(x)
+        groups.append(np.array(values))
+    text = rec[10].strip()
+    try:
+        time_ms = float(text) if text else 0.0
+    except ValueError:
+        raise SequenceError(f"time_ms: {text!r} is not a number") from None
+    if not math.isfinite(time_ms) or time_ms < 0:
+        raise SequenceError(f"time_ms: {text!r} is not a finite, non-negative number")
+    return ResultRow(instance, status, groups[0], groups[1], groups[2], time_ms)
+
+
 def read_results(path: str | Path) -> list[ResultRow]:
-    """Read a results.csv written by :func:`write_results` (or any tool following the spec)."""
+    """Read a results.csv written by :func:`write_results` (or any tool following the spec).
+
+    Every bad row raises :class:`SequenceError` naming the file, the line and the field;
+    an instance given twice is refused.
+    """
     path = Path(path)
     try:
-        fh = path.open(newline="", encoding="utf-8")
+        raw = path.read_bytes()
+    except IsADirectoryError:
+        raise SequenceError(f"{path}: is a folder, not a results.csv file") from None
     except OSError as exc:
         raise SequenceError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise SequenceError(f"{path}: not a text (UTF-8) CSV file (byte {exc.start})") from None
     rows = []
-    with fh:
-        reader = csv.reader(fh)
+    lines: dict[int, int] = {}
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
         header = next(reader, None)
         if header is None or tuple(h.strip() for h in header) != RESULTS_HEADER:
             raise SequenceError(f"{path}: header must be {','.join(RESULTS_HEADER)}")
-        for lineno, rec in enumerate(reader, start=2):
+        for rec in reader:
+            lineno = reader.line_num
+            if not rec or all(not x.strip() for x in rec):
+                continue
             if len(rec) != len(RESULTS_HEADER):
-                raise SequenceError(f"{path}:{lineno}: expected {len(RESULTS_HEADER)} fields")
+                raise SequenceError(
+                    f"{path}:{lineno}: expected {len(RESULTS_HEADER)} fields, got {len(rec)}"
+                )
             try:
-                vals = [None if x == "" else float(x) for x in rec[2:10]]
-                tip = None if vals[0] is None else np.array(vals[0:3])
-                px = None if vals[3] is None else np.array(vals[3:5])
-                d = None if vals[5] is None else np.array(vals[5:8])
-                rows.append(ResultRow(int(rec[0]), rec[1], tip, px, d, float(rec[10] or 0.0)))
+                row = _result_row(rec)
             except (ValueError, TypeError) as exc:
                 raise SequenceError(f"{path}:{lineno}: {exc}") from None
+            if row.instance in lines:
+                raise SequenceError(
+                    f"{path}:{lineno}: instance {row.instance} already has a row "
+                    f"(line {lines[row.instance]})"
+                )
+            lines[row.instance] = lineno
+            rows.append(row)
+    except csv.Error as exc:
+        raise SequenceError(f"{path}:{reader.line_num}: not valid CSV ({exc})") from None
     return rows

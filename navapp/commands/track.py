@@ -5,8 +5,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from navapp.commands.tracking import add_tip_offset_arguments, tracker_config_from_args
-from navapp.errors import InputError
+from navapp.commands.tracking import (
+    add_tip_offset_arguments,
+    check_output_path,
+    tracker_config_from_args,
+)
 
 __all__ = ["register", "run_track"]
 
@@ -36,11 +39,11 @@ def run_track(args) -> int:
     from navapp.tracking.tracker import track_sequence
 
     out = Path(args.out)
-    if out.exists() and out.is_dir():
-        raise InputError(f"{out}: is a folder; --out names the results.csv file to write")
+    check_output_path(out, "results.csv", args.sequence)
     config = tracker_config_from_args(args)
     sequence = TrackingSequence.open(args.sequence)
     results = track_sequence(sequence, config)
+    # replaced only once complete: a failure above or here leaves an old results.csv as it was
     write_results(out, [r.to_row() for r in results])
     if not args.quiet:
         counts: dict[str, int] = {}

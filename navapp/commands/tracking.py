@@ -9,12 +9,18 @@ that runs the tracker (``track``, ``evaluate``) the same ``--tip-offset MM`` and
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 from navapp.errors import InputError
 
-__all__ = ["add_tip_offset_arguments", "register", "tracker_config_from_args"]
+__all__ = [
+    "add_tip_offset_arguments",
+    "check_output_path",
+    "register",
+    "tracker_config_from_args",
+]
 
 
 def register(subparsers) -> None:
@@ -56,6 +62,30 @@ def tracker_config_from_args(args):
     from navapp.tracking.tracker import TrackerConfig
 
     return TrackerConfig(void_tip_offset_mm=offset)
+
+
+# ------------------------------------------------------------------- outputs
+def check_output_path(out: Path, what: str, sequence_folder: str | Path | None = None) -> None:
+    """Refuse, before any work, an output path that cannot be written or that is an
+    input of the sequence (its kinematics.json, truth.json or a file in frames/)."""
+    if out.exists() and out.is_dir():
+        raise InputError(f"{out}: is a folder; give the {what} file to write")
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise InputError(f"{out}: cannot write the {what}: {parent} is not a folder")
+    if parent is not None and not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write the {what}: {parent} is not writable")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise InputError(f"{out}: cannot write the {what}: the file is read-only")
+    if sequence_folder is not None:
+        folder = Path(sequence_folder).resolve()
+        target = out.resolve()
+        inputs = {folder / "kinematics.json", folder / "truth.json", folder / "frames"}
+        if target in inputs or (folder / "frames") in target.parents:
+            raise InputError(
+                f"{out}: is an input of the sequence {sequence_folder}; "
+                f"choose another file for the {what}"
+            )
 
 
 # ------------------------------------------------------------------- simulate
@@ -222,8 +252,27 @@ def _register_evaluate(subparsers) -> None:
     p.set_defaults(func=run_evaluate)
 
 
+def _check_plots_folder(folder: Path, sequence_folder: str) -> None:
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: is a file; --plots names the folder to write figures to")
+    check_output_path(folder / "figure.png", "figures", sequence_folder)
+
+
+def _check_truth_covers(seq) -> None:
+    """Every frame has a truth.json entry: a score over a silent subset would mislead."""
+    truth = seq.truth.by_instance()
+    missing = [(inst, path) for inst, path in seq.frame_files if inst not in truth]
+    if missing:
+        shown = ", ".join(f"{inst} ({path.name})" for inst, path in missing[:5])
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise InputError(
+            f"{seq.folder / 'truth.json'}: field 'frames' has no entry for frame instance "
+            f"{shown}{more}"
+        )
+
+
 def run_evaluate(args) -> int:
-    from navapp.sequence import TrackingSequence, read_results
+    from navapp.sequence import TrackingSequence, read_results, write_text_atomically
     from navapp.tracking import evaluation
 
     config = tracker_config_from_args(args)
@@ -232,11 +281,22 @@ def run_evaluate(args) -> int:
             "--tip-offset/--calibration set the tracker's offset; with --results nothing "
             "is tracked (pass the offset to navapp track instead)"
         )
+    if args.json:
+        check_output_path(Path(args.json), "report JSON", args.sequence)
+    if args.plots:
+        _check_plots_folder(Path(args.plots), args.sequence)
     seq = TrackingSequence.open(args.sequence)
     if seq.truth is None:
         raise InputError(f"{seq.folder}: no truth.json, nothing to evaluate against")
+    _check_truth_covers(seq)
     if args.results:
         results = read_results(args.results)
+        instances = set(seq.instances)
+        for row in results:
+            if row.instance not in instances:
+                raise InputError(
+                    f"{args.results}: instance {row.instance} is not a frame of {seq.folder}"
+                )
     else:
         results = evaluation.run_tracker(seq, config)
     report = evaluation.evaluate(seq, results)
@@ -247,11 +307,16 @@ def run_evaluate(args) -> int:
         data = report.to_dict()
         if not args.results:
             data["void_tip_offset_mm"] = 0.0 if config is None else config.void_tip_offset_mm
-        Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
+        write_text_atomically(args.json, json.dumps(data, indent=2) + "\n", "report JSON")
     if args.plots:
-        written = evaluation.write_plots(report, args.plots)
-        if not args.results:
-            written += evaluation.write_overlays(seq, results, args.plots)
+        try:
+            written = evaluation.write_plots(report, args.plots)
+            if not args.results:
+                written += evaluation.write_overlays(seq, results, args.plots)
+        except OSError as exc:
+            raise InputError(
+                f"{exc.filename or args.plots}: cannot write the figures ({exc.strerror or exc})"
+            ) from None
         print(f"wrote {len(written)} figures to {args.plots}", file=sys.stdout)
     return 0
 
@@ -298,8 +363,8 @@ def run_calibrate(args) -> int:
         write_calibration,
     )
 
-    if args.json and Path(args.json).is_dir():
-        raise InputError(f"{args.json}: is a folder; --json names the file to write")
+    if args.json:
+        check_output_path(Path(args.json), "calibration JSON")
     sequences = [TrackingSequence.open(folder) for folder in args.sequences]
     calibration = calibrate_void_tip_offset(
         sequences, min_frames=args.min_frames, verify=not args.no_verify
