@@ -33,7 +33,7 @@ import numpy as np
 
 from navapp.errors import InputError
 from navapp.geometry import PlaneGeometry
-from navapp.sequence import ResultRow, SequenceError, TrackingSequence, read_dicom_header
+from navapp.sequence import ResultRow, TrackingSequence, read_frame_geometry
 from navapp.tracking.result import NeedleModel, TrackResult
 
 __all__ = [
@@ -125,17 +125,8 @@ def model_error(estimate: NeedleModel, truth: NeedleModel) -> tuple[float, ...]:
 
 # ------------------------------------------------------------------ geometry
 def _header_geometry(path: Path) -> PlaneGeometry:
-    ds = read_dicom_header(path)
-    try:
-        return PlaneGeometry.from_dicom_values(
-            ds.ImagePositionPatient,
-            ds.ImageOrientationPatient,
-            ds.PixelSpacing,
-            int(ds.Rows),
-            int(ds.Columns),
-        )
-    except AttributeError as exc:
-        raise SequenceError(f"{path}: no image geometry ({exc})") from None
+    # the sequence reader's own: classic tags or Enhanced MR functional groups, checked
+    return read_frame_geometry(path)
 
 
 def frame_geometries(sequence: TrackingSequence) -> dict[int, PlaneGeometry]:
