@@ -161,7 +161,7 @@ def _text_values(ds, keyword: str) -> list[str] | None:
         text = ""
     elif isinstance(value, str):
         text = value
-    elif isinstance(value, list | tuple) or type(value).__name__ == "MultiValue":
+    elif isinstance(value, Sequence):  # a converted multi-valued element (MultiValue)
         text = "\\".join(str(getattr(v, "original_string", v)) for v in value)
     else:
         text = str(getattr(value, "original_string", value))
@@ -191,7 +191,7 @@ def _image_size(ds, name: str) -> tuple[int, int]:
             value = ds.get(keyword)
         except Exception:  # an undecodable binary value
             value = None
-        if isinstance(value, list | tuple) or type(value).__name__ == "MultiValue":
+        if isinstance(value, Sequence) and not isinstance(value, str | bytes):
             value = value[0] if len(value) == 1 else None
         if not isinstance(value, int) or value <= 0:
             raise SequenceError(f"{name}: {keyword} {tag} is missing or not a positive number")
@@ -304,8 +304,8 @@ def _check_pixel_data(ds, path: Path) -> None:
     size = path.stat().st_size
     if size < needed:
         raise SequenceError(
-            f"{path}: truncated DICOM file: {size} bytes, its {rows}x{columns} "
-            f"{bits}-bit pixel data alone need {needed}"
+            f"{path}: truncated DICOM file (or wrong Rows/Columns/BitsAllocated): {size} "
+            f"bytes, its {rows}x{columns} {bits}-bit pixel data alone need {needed}"
         )
 
 
@@ -341,14 +341,14 @@ class _DropDecoderErrors(logging.Filter):
     :class:`SequenceError` raised for the frame reports the failure in one line."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.name.startswith("pydicom.pixels")
+        return record.levelno < logging.ERROR or not record.name.startswith("pydicom.pixels")
 
 
 @contextlib.contextmanager
 def _quiet_pydicom_decoders():
     logger = logging.getLogger("pydicom")
     quiet = _DropDecoderErrors()
-    handlers = [h for h in logging.getLogger().handlers] + list(logger.handlers)
+    handlers = [*logging.getLogger().handlers, *logger.handlers]
     for h in handlers:
         h.addFilter(quiet)
     try:
@@ -550,6 +550,8 @@ def write_dicom_frame(
         np.uint8 if container == 8 else np.uint16
     )
     ds.PixelData = stored.tobytes()
+    if container == 8:
+        ds["PixelData"].VR = "OB"  # bytes, not 16-bit words: no byte swapping in big endian
     path.parent.mkdir(parents=True, exist_ok=True)
     ds.save_as(path, enforce_file_format=True)
     return path
@@ -980,6 +982,8 @@ def write_text_atomically(path: str | Path, text: str, what: str = "file") -> Pa
     the path when it cannot be written.
     """
     path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))  # replace the file the link names, keep the link
     try:
         if path.exists() and not path.is_file():
             if path.is_dir():
