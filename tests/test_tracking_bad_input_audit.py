@@ -578,3 +578,11 @@ def test_real_process_refusals_are_one_line_without_traceback(seq, tmp_path):
         assert err.strip().splitlines() == [
             "navapp: error: /dev/full: cannot write the results.csv (No space left on device)"
         ]
+
+
+def test_simulate_into_a_file_is_refused(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    refused(capsys, ["simulate", str(blocker), "--frames", "2"], "is a file")
+    refused(capsys, ["simulate", str(blocker / "seq"), "--frames", "2"], "is not a folder")
+    assert blocker.read_text() == "x"

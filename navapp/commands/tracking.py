@@ -217,11 +217,23 @@ def run_simulate(args) -> int:
     from navapp.tracking.simulator import simulate_sequence
 
     out = Path(args.out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; OUT_DIR names the sequence folder to write")
     if out.exists() and (out / "frames").exists() and any((out / "frames").iterdir()):
         raise InputError(f"{out}: already holds a sequence (frames/ is not empty)")
+    existing = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{out}: cannot write the sequence: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write the sequence: {existing} is not writable")
     cfg = simulation_config_from_args(args)
     seq = simulate_sequence(cfg)
-    seq.write(out)
+    try:
+        seq.write(out)
+    except OSError as exc:
+        raise InputError(
+            f"{exc.filename or out}: cannot write the sequence ({exc.strerror or exc})"
+        ) from None
     kind = "curved" if cfg.curved else "straight"
     extra = " with realism" if cfg.any_realism else " (thesis protocol)"
     print(
