@@ -364,8 +364,9 @@ class NeedleTracker:
         self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        # the tip band's column offsets (mm) per (half count, step), read only
-        self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
+        # the tip band's columns per (half count, step), read only:
+        # (count, first offset mm, spacing mm)
+        self._tip_columns: dict[tuple[int, float], tuple[int, float, float]] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
         # (before the image end's confirmation; after it, to check doubtful ends)
         self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
@@ -1045,30 +1046,41 @@ class NeedleTracker:
         centre_l = tang_l = None  # the band curve's points and tangents, when needed
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
-            # the same interpolation across its columns as sample_across
+            # the same interpolation across its columns as sample_across; the detection's
+            # offset from the band's line is affine in s, so its first and last values
+            # give the band's width (the largest |offset|) and both line warps
             y_det = line_lateral_offset(base, det.shape, s)
-            n_half = self._tip_half_columns(y_det, step)
-            y = self._tip_columns.get((n_half, step))
-            if y is None:  # a few distinct widths per plane: each built once
+            y_first, y_last = float(y_det[0]), float(y_det[-1])
+            n_half = self._tip_half_columns(max(abs(y_first), abs(y_last)), step)
+            columns = self._tip_columns.get((n_half, step))
+            if columns is None:  # a few distinct widths per plane: each built once
                 y = np.arange(-n_half, n_half + 1) * step
-                self._tip_columns[(n_half, step)] = y
-            tip_band = StraightBand(
-                band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
+                columns = (len(y), float(y[0]), float(y[1] - y[0]))
+                self._tip_columns[(n_half, step)] = columns
+            n_cols, y0, dy = columns
+            tip_strip = cv2.warpAffine(
+                np.ascontiguousarray(det.pixels, dtype=np.float32),
+                _tip_band_affine(band, s_start, float(s[1]) - s_start, y0, dy),
+                (n_cols, len(s)),
+                None,
+                cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                cv2.BORDER_REPLICATE,
             )
-            tip_strip = tip_band.sample(det.pixels)
-            rows = range(len(s))  # every row (_along_lines reads the first two and the count)
             # the centre's three columns and the two sides, each equally spaced
             v = c.valley_offset_mm
-            across = _along_lines(tip_band, tip_strip, y_det, -step, step, 3, rows)
-            sides = _along_lines(tip_band, tip_strip, y_det, -v, 2.0 * v, 2, rows)
-            centre = (across[:, 0] + across[:, 1] + across[:, 2]) / 3.0
+            per_row = (y_last - y_first) / max(len(s) - 1, 1)
+            across = _tip_lines(tip_strip, y_first, per_row, y0, dy, -step, step, 3)
+            sides = _tip_lines(tip_strip, y_first, per_row, y0, dy, -v, 2.0 * v, 2)
+            centre = across[:, 0] + across[:, 1]
+            centre += across[:, 2]
+            centre /= 3.0
             side = np.minimum(sides[:, 0], sides[:, 1])
         else:
             offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
             centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             y_det = lateral_offset(centre_l, tang_l, det.shape, s)
             # an arc's band keeps its width (see _tip_half_columns)
-            n_half = self._tip_half_columns(np.zeros(0), step)
+            n_half = self._tip_half_columns(None, step)
             grid = sample_across(
                 det.pixels,
                 band.geometry,
@@ -1083,7 +1095,11 @@ class NeedleTracker:
             centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
             side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
-        visibility = (side - floor) / max(top - floor, 1e-12)
+        # (side - floor) / max(top - floor, 1e-12) in side's own buffer (the same values)
+        floor, top = float(floor), float(top)
+        side -= floor
+        side /= max(top - floor, 1e-12)
+        visibility = side
         now_past = None
         if past_pixels is not None:
             if centre_l is None:
@@ -1093,20 +1109,21 @@ class NeedleTracker:
         centre[~(visibility >= c.min_visibility)] = np.nan
         return s, centre, now_past
 
-    def _tip_half_columns(self, y_det: np.ndarray, step: float) -> int:
+    def _tip_half_columns(self, detection_offset_mm: float | None, step: float) -> int:
         """Half width (columns of ``step`` mm) of the band read for the tip profile: the
-        sides ``valley_offset_mm`` beside the detection, which lies ``y_det`` (M,) mm
-        beside the band's curve, plus two columns for the interpolation.
+        sides ``valley_offset_mm`` beside the detection, which lies up to
+        ``detection_offset_mm`` (the largest |offset| over the band's rows) beside the
+        band's curve, plus two columns for the interpolation.
 
-        ``y_det`` is ignored with ``tip_band_follows_detection`` off, or when empty (arcs):
-        in the first frame the band's curve is the robot's prior and the detection may lie
-        the robot's entry error (1.5 mm) beside it, so the sides fell outside the band and
-        no end was seen.
+        ``detection_offset_mm`` is ignored with ``tip_band_follows_detection`` off, or when
+        None (arcs): in the first frame the band's curve is the robot's prior and the
+        detection may lie the robot's entry error (1.5 mm) beside it, so the sides fell
+        outside the band and no end was seen.
         """
         c = self.config
         reach = c.valley_offset_mm + 2.0 * step
-        if c.tip_band_follows_detection and len(y_det):
-            reach += float(np.max(np.abs(y_det)))
+        if c.tip_band_follows_detection and detection_offset_mm is not None:
+            reach += detection_offset_mm
         return math.ceil(reach / step)
 
     def _reference(self, s_kin: float, prior: PlanePrior):
@@ -1434,6 +1451,60 @@ def _along_lines(
         values,
         m,
         (n_offsets, len(rows)),
+        None,
+        cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        cv2.BORDER_CONSTANT,
+        _NAN,
+    )
+
+
+def _tip_band_affine(
+    band: StraightBand, s_first: float, step_s: float, y_first: float, step_y: float
+) -> np.ndarray:
+    """(2, 3) frame pixel (column, row) of the strip (column, row) indices of the short
+    straight band along ``band``'s line with rows ``s_first + i step_s`` and columns
+    ``y_first + j step_y`` (mm): what ``StraightBand(...)._pixel_affine`` of that band
+    gives (the same pose and float operations), without building the band."""
+    sr, sc = band.geometry.pixel_spacing
+    u0, v0, tu, tv = band.shape.pose_plane(band.reference, s_first)
+    return np.array(
+        [
+            [-tv * step_y / sc, tu * step_s / sc, (u0 - y_first * tv) / sc],
+            [tu * step_y / sr, tv * step_s / sr, (v0 + y_first * tu) / sr],
+        ]
+    )
+
+
+def _tip_lines(
+    strip: np.ndarray,
+    y_det_first: float,
+    per_row: float,
+    y_first: float,
+    step_y: float,
+    first_offset: float,
+    offset_step: float,
+    n_offsets: int,
+) -> np.ndarray:
+    """:func:`_along_lines` of the tip band's ``strip`` (R, C) float32 on every row, from
+    floats: the detection lies ``y_det_first + i per_row`` mm beside the band's line on
+    row ``i``, the strip's columns at ``y_first + j step_y`` mm; the offsets are
+    ``first_offset + k offset_step`` (k < n_offsets, mm). The same matrix (the same
+    float operations, ``every`` 1 and ``r0`` 0) and warp, without the band. (R, K) float32.
+    """
+    m = np.array(
+        [
+            [
+                offset_step / step_y,
+                per_row / step_y,
+                (y_det_first + first_offset - y_first) / step_y,
+            ],
+            [0.0, 1.0, 0.0],
+        ]
+    )
+    return cv2.warpAffine(
+        strip,
+        m,
+        (n_offsets, strip.shape[0]),
         None,
         cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         cv2.BORDER_CONSTANT,
