@@ -11,6 +11,8 @@ from navapp.tracking import NeedleTracker
 from navapp.tracking import tracker as tracker_module
 from navapp.tracking.roi import StraightBand, line_lateral_offset
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
+from navapp.tracking.stats import median_rows
+from navapp.tracking.tip import find_void_end
 
 
 class _RecordingTracker(NeedleTracker):
@@ -80,3 +82,106 @@ def test_straight_tip_profile_equals_the_band_route(tip_calls):
         np.testing.assert_array_equal(s, s_ref)
         np.testing.assert_array_equal(prof, prof_ref)  # NaN where NaN
     assert straight > 40
+
+
+def _numpy_void_end(s, v, expected_mm, search_mm, noise, inner_mm, min_step=4.0, rel=0.2):
+    """find_void_end with its selection and refinement in numpy arrays (the formulation
+    the Python-float one replaced): (end, sigma, contrast) or None."""
+    s, v = np.asarray(s, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    step = float(s[1] - s[0])
+    a, b = max(round(inner_mm[0] / step), 1), max(round(inner_mm[1] / step), 1)
+    n = len(v)
+    first = max(int(s.searchsorted(expected_mm - search_mm, side="left")), b)
+    stop = min(int(s.searchsorted(expected_mm + search_mm, side="right")), n - b)
+    if len(s) < 8 or stop - first < 3:
+        return None
+    idx = np.arange(first, stop)
+    before = np.median(np.stack([v[j - b : j - a + 1] for j in idx]), axis=1)
+    beyond = np.median(np.stack([v[j + a : j + b + 1] for j in idx]), axis=1)
+    ok = np.isfinite(before) & np.isfinite(beyond)
+    stepv = np.where(ok, beyond - before, -np.inf)
+    noise = max(float(noise), 1e-12)
+    best_val = float(stepv.max())
+    if not np.isfinite(best_val) or best_val < min_step * noise:
+        return None
+    inner = stepv[1:-1]
+    peaks = (inner >= stepv[:-2]) & (inner >= stepv[2:])
+    peaks &= inner >= max(rel * best_val, min_step * noise)
+    cand = peaks.nonzero()[0] + 1
+    if len(cand) == 0:
+        cand = np.array([int(stepv.argmax())])
+    j = int(cand[np.abs(s[cand + first] - expected_mm).argmin()])
+    i = first + j
+    half = 0.5 * (before[j] + beyond[j])
+    lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
+    seg = v[lo_i : hi_i + 2]
+    cross = ((seg[:-1] < half) & (seg[1:] >= half)).nonzero()[0]
+    if len(cross):
+        k = int(cross[np.abs(cross + lo_i - i).argmin()]) + lo_i
+        frac = (half - v[k]) / max(v[k + 1] - v[k], 1e-12)
+        end = float(s[k] + frac * step)
+        slope = (v[k + 1] - v[k]) / step
+    else:
+        end = float(s[i])
+        slope = stepv[j] / max(inner_mm[1], step)
+    sigma = max(0.25, noise / max(abs(slope), 1e-12))
+    return end, float(sigma), float(stepv[j] / noise)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_find_void_end_equals_its_numpy_formulation(seed):
+    rng = np.random.default_rng(seed)
+    found = 0
+    for trial in range(400):
+        m = int(rng.integers(8, 100))
+        s = np.arange(m) * float(rng.choice([0.352, 0.25, 0.5])) + float(rng.uniform(-5, 30))
+        end_at = float(rng.uniform(s[0], s[-1]))
+        prof = np.where(s < end_at, 100.0, 1000.0) + rng.normal(0, rng.choice([1, 30, 200]), m)
+        if trial % 4 == 1:
+            prof = np.round(prof / 50) * 50  # equal steps and equally near candidates
+        if trial % 4 >= 2:
+            k = int(rng.integers(0, m))
+            prof[k : k + int(rng.integers(1, 20))] = np.nan
+        if trial % 5 == 0:
+            prof = prof.astype(np.float32)
+        expected = float(rng.uniform(s[0] - 5, s[-1] + 5))
+        search = float(rng.choice([3.0, 8.0, 20.0]))
+        noise = float(rng.choice([1.0, 10.0, 100.0]))
+        inner = (0.5, 2.0) if trial % 3 == 0 else (1.0, 3.5)
+        got = find_void_end(s, prof, expected, search, noise, inner_mm=inner)
+        want = _numpy_void_end(s, prof, expected, search, noise, inner)
+        if want is None:
+            assert got is None
+            continue
+        found += 1
+        assert (got.arc_mm, got.sigma_mm, got.contrast) == want
+    assert found > 50
+
+
+@pytest.mark.parametrize("k", [3, 8, 9, 16, 17, 26])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_median_rows_nan_rows_and_even_medians_as_numpy(k, dtype):
+    rng = np.random.default_rng(k)
+    a = rng.normal(0, 100, (60, k))
+    a[rng.random(a.shape) < 0.05] = np.nan
+    a[rng.random(a.shape) < 0.02] = -np.nan
+    a[rng.random(a.shape) < 0.03] = np.inf
+    a = a.astype(dtype)
+    want = np.median(a.astype(np.float64), axis=1)  # (median_rows computes in float64)
+    np.testing.assert_array_equal(median_rows(a), want)
+    np.testing.assert_array_equal(median_rows(a.copy(), overwrite_input=True), median_rows(a))
+
+
+@pytest.mark.parametrize("gap", [2.0, 3.0, 4.5])
+def test_find_void_end_ties_as_numpy(gap):
+    """Two equal steps equally far from the expectation, flat-topped (equal) step
+    values: the first of equally near candidates wins, as argmin's."""
+    s = np.arange(80) * 0.5
+    prof = np.full(len(s), 100.0)
+    prof[(s >= 20.0 - gap) & (s < 20.0)] = 1000.0
+    prof[s >= 20.0 + gap] = 1000.0
+    for expected in (20.0, 20.0 + 0.5 * gap, 20.0 - 0.25):
+        got = find_void_end(s, prof, expected, 12.0, 1.0)
+        want = _numpy_void_end(s, prof, expected, 12.0, 1.0, (1.0, 3.5))
+        assert want is not None
+        assert (got.arc_mm, got.sigma_mm, got.contrast) == want

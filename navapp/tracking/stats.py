@@ -107,17 +107,24 @@ def median_rows(
         return np.full(r, np.nan)
     mid = k // 2
     part = a if overwrite_input else a.copy()
-    if k <= _SORT_BELOW:
+    sorted_rows = k <= _SORT_BELOW
+    if sorted_rows:
         # a full sort of a few columns beats np.partition's selection set-up
         part.sort(axis=1)
     else:
         part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
     if k % 2:
         out = part[:, mid].astype(np.float64)
+    elif a.dtype == np.float64:
+        # 0.5 * (x + y) without the float64 copy of x (the same products)
+        out = part[:, mid - 1] + part[:, mid]
+        out *= 0.5
     else:
         out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
     if a.dtype.kind == "f" and not finite:
-        bad = np.isnan(a).any(axis=1)
+        # a sorted row holds its NaN last (numpy sorts NaN to the end): one column read
+        # instead of a reduction along the short axis (one short loop per row)
+        bad = np.isnan(part[:, -1]) if sorted_rows else np.isnan(a).any(axis=1)
         if bad.any():
             out[bad] = np.nan
     return out

@@ -247,32 +247,46 @@ def find_void_end(
         ok = np.isfinite(before) & np.isfinite(beyond)
         stepv = np.where(ok, stepv, -np.inf)
     noise = max(float(noise), 1e-12)
-    best_val = float(stepv.max())
-    if not np.isfinite(best_val) or best_val < min_step * noise:
+    # the rest reads a few dozen values: Python floats (the same IEEE comparisons and
+    # arithmetic as numpy's element-wise ones, without a dozen small-array calls)
+    steps = stepv.tolist()  # no NaN (a non-finite step is -inf or +inf)
+    best_val = max(steps)  # np.max's value
+    if not math.isfinite(best_val) or best_val < min_step * noise:
         return None
-    inner = stepv[1:-1]  # local maxima among the interior candidates
-    peaks = (inner >= stepv[:-2]) & (inner >= stepv[2:])
-    peaks &= inner >= max(relative_peak * best_val, min_step * noise)
-    cand = peaks.nonzero()[0] + 1
-    if len(cand) == 0:
-        cand = np.array([int(stepv.argmax())])
-    j = int(cand[np.abs(s[cand + first] - expected_mm).argmin()])
+    # the local maximum among the interior candidates of at least ``threshold`` nearest
+    # to expected_mm (the first of equally near ones, as argmin)
+    threshold = max(relative_peak * best_val, min_step * noise)
+    s_cand = s[first:stop].tolist()
+    j, nearest = -1, math.inf
+    for q in range(1, m - 1):
+        x = steps[q]
+        if x >= threshold and x >= steps[q - 1] and x >= steps[q + 1]:
+            d = abs(s_cand[q] - expected_mm)
+            if d < nearest:
+                j, nearest = q, d
+    if j < 0:
+        j = steps.index(best_val)  # argmax: the first largest
     i = first + j
-    half = 0.5 * (before[j] + beyond[j])
+    half = 0.5 * (float(before[j]) + float(beyond[j]))
     # refine: the upward crossing of half-way nearest to the candidate, within the windows
     lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
-    seg = v[lo_i : hi_i + 2]
-    cross = ((seg[:-1] < half) & (seg[1:] >= half)).nonzero()[0]
-    if len(cross):
-        k = int(cross[np.abs(cross + lo_i - i).argmin()]) + lo_i
-        frac = (half - v[k]) / max(v[k + 1] - v[k], 1e-12)
-        end = float(s[k] + frac * step)
-        slope = (v[k + 1] - v[k]) / step
+    seg = v[lo_i : hi_i + 2].tolist()
+    k, nearest = -1, math.inf
+    for q in range(len(seg) - 1):
+        if seg[q] < half <= seg[q + 1]:
+            d = abs(q + lo_i - i)
+            if d < nearest:
+                k, nearest = q, d
+    if k >= 0:
+        v0, v1 = seg[k], seg[k + 1]
+        frac = (half - v0) / max(v1 - v0, 1e-12)
+        end = float(s[k + lo_i]) + frac * step
+        slope = (v1 - v0) / step
     else:
         end = float(s[i])
-        slope = stepv[j] / max(inner_mm[1], step)
+        slope = steps[j] / max(inner_mm[1], step)
     sigma = max(sigma_floor_mm, noise / max(abs(slope), 1e-12))
-    return ArtifactEnd(end, float(sigma), float(stepv[j] / noise))
+    return ArtifactEnd(end, float(sigma), steps[j] / noise)
 
 
 def profile_noise(values: np.ndarray) -> float:
