@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -11,8 +12,8 @@ from navapp.tracking import NeedleTracker
 from navapp.tracking import tracker as tracker_module
 from navapp.tracking.roi import StraightBand, line_lateral_offset
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
-from navapp.tracking.stats import median_rows
-from navapp.tracking.tip import find_void_end
+from navapp.tracking.stats import median_rows, median_sorted, percentile
+from navapp.tracking.tip import find_void_end, profile_noise
 
 
 class _RecordingTracker(NeedleTracker):
@@ -185,3 +186,21 @@ def test_find_void_end_ties_as_numpy(gap):
         want = _numpy_void_end(s, prof, expected, 12.0, 1.0, (1.0, 3.5))
         assert want is not None
         assert (got.arc_mm, got.sigma_mm, got.contrast) == want
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_profile_noise_and_median_sorted_equal_the_percentile_formulation(seed):
+    rng = np.random.default_rng(seed)
+    for trial in range(300):
+        n = int(rng.integers(1, 150))
+        x = rng.normal(0, 10 ** float(rng.uniform(-3, 4)), n)
+        if trial % 3 == 0:
+            x = np.round(x)  # equal values
+        if trial % 5 == 0:
+            x = x.astype(np.float32)
+        assert median_sorted(np.sort(x.astype(np.float64))) == percentile(x, 50.0)
+        d = x[1:].astype(np.float64) - x[:-1]
+        want = 0.0
+        if len(d):
+            want = 1.4826 * percentile(np.abs(d - percentile(d, 50.0)), 50.0) / math.sqrt(2.0)
+        assert profile_noise(x) == want

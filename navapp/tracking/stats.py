@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "median_rows",
+    "median_sorted",
     "percentile",
     "percentile_columns",
     "percentile_list",
@@ -152,3 +153,15 @@ def percentile_columns(
         part.partition(sorted({lo, hi}), axis=0)
     # the interpolation's branch is chosen once for all columns
     return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), pos - lo)
+
+
+def median_sorted(values: np.ndarray) -> float:
+    """``percentile(values, 50.0)`` of ``values`` (N,) (N >= 1) already sorted ascending,
+    read in place: the same order statistics and interpolation (``50 (N - 1) / 100`` is
+    exactly ``(N - 1) / 2``, so the fraction is 0 or 1/2) without the sorted copy."""
+    last = len(values) - 1
+    lo = last // 2
+    x0 = float(values[lo])
+    if last % 2 == 0:
+        return x0
+    return _lerp(x0, float(values[lo + 1]), 0.5)

@@ -28,7 +28,7 @@ import numpy as np
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
-from navapp.tracking.stats import median_rows, percentile
+from navapp.tracking.stats import median_rows, median_sorted, percentile
 
 __all__ = [
     "ArtifactEnd",
@@ -295,8 +295,13 @@ def profile_noise(values: np.ndarray) -> float:
     d = v[1:] - v[:-1]  # np.diff without its wrapper
     if len(d) == 0:
         return 0.0
-    mad = percentile(np.abs(d - percentile(d, 50.0)), 50.0)
-    return 1.4826 * mad / math.sqrt(2.0)
+    # percentile(abs(d - percentile(d, 50)), 50) in d's own buffer: sorted, the deviations
+    # from its median in place, sorted again (the same order statistics, no copies)
+    d.sort()
+    d -= median_sorted(d)
+    np.abs(d, out=d)
+    d.sort()
+    return 1.4826 * median_sorted(d) / math.sqrt(2.0)
 
 
 def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) -> np.ndarray:
