@@ -232,20 +232,21 @@ def find_void_end(
     if stop - first < 3:
         return None
     m = stop - first  # candidates j = first .. stop - 1
-    # both windows of every candidate, one copy and one median: the rows
-    # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond), cut from the
-    # sliding windows of v
+    # both windows of every candidate j, v[j - b : j - a + 1] (before) and
+    # v[j + a : j + b + 1] (beyond), are sliding windows of v starting at j - b and
+    # j + a: one copy and one median of the windows starting at first - b .. stop + a - 1
+    # (m + a + b of them, each window's median once; the before windows are the first
+    # m, the beyond windows the m from a + b on)
     # (np.ndarray over v's buffer: as_strided's Python wrapper costs more than the rest)
     vc = np.ascontiguousarray(v)
     win = np.ndarray((n - width + 1, width), np.float64, vc, 0, (8, 8))
-    both = np.concatenate((win[first - b : stop - b], win[first + a : stop + a]))
-    med = median_rows(both, overwrite_input=True)  # ``both`` is this call's copy
-    before, beyond = med[:m], med[m:]
+    med = median_rows(win[first - b : stop + a].copy(), overwrite_input=True)
+    before, beyond = med[:m], med[a + b : a + b + m]
     stepv = beyond - before
     if not math.isfinite(float(stepv.sum())):
         # (a finite difference means both medians are finite)
-        ok = np.isfinite(before) & np.isfinite(beyond)
-        stepv = np.where(ok, stepv, -np.inf)
+        finite = np.isfinite(med)
+        stepv = np.where(finite[:m] & finite[a + b : a + b + m], stepv, -np.inf)
     noise = max(float(noise), 1e-12)
     # the rest reads a few dozen values: Python floats (the same IEEE comparisons and
     # arithmetic as numpy's element-wise ones, without a dozen small-array calls)
@@ -418,7 +419,7 @@ def fuse_tip(
     kin_arc: float, kin_var: float, img_arc: float | None, img_var: float | None
 ) -> FusedTip:
     """Inverse-variance fusion of the robot's and the image's tip arc length (mm, mm^2)."""
-    if img_arc is None or img_var is None or not np.isfinite(img_arc) or img_var <= 0:
+    if img_arc is None or img_var is None or not math.isfinite(img_arc) or img_var <= 0:
         return FusedTip(float(kin_arc), float(kin_var), 0.0)
     w = kin_var / (kin_var + img_var)
     return FusedTip(

@@ -1172,6 +1172,7 @@ class NeedleTracker:
             # toward the static confirmation, which requires confirm_end_after
             # agreeing ends that advance with the robot's depth (the doubtful-end
             # check below would only repeat the moving end that found nothing)
+        prof = prof.astype(np.float64)  # once for profile_noise and find_void_end
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
@@ -1227,6 +1228,7 @@ class NeedleTracker:
         finite = np.isfinite(prof)
         if np.count_nonzero(finite) < 0.8 * len(prof):
             return None
+        prof = prof.astype(np.float64)  # once for profile_noise and find_void_end
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
@@ -1353,13 +1355,15 @@ class NeedleTracker:
         c = self.config
         f = self._filter
         x, P = f.x, f.P
-        kin_arc = s_kin + x[_B]
-        kin_var = P[_B, _B] + c.depth_noise_mm**2
+        # the offset and its variance as floats (the same sums, in Python floats)
+        p_b = float(P[_B, _B])
+        kin_arc = s_kin + float(x[_B])
+        kin_var = p_b + c.depth_noise_mm**2
         if end is None:
             tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
             if tentative is not None:
                 return tentative
-            return kin_arc, tip_source_for_weight(1.0 - P[_B, _B] / c.sigma_depth_mm**2)
+            return kin_arc, tip_source_for_weight(1.0 - p_b / c.sigma_depth_mm**2)
         img_arc = end.arc_mm - c.void_tip_offset_mm
         img_var = end.sigma_mm**2
         z = img_arc - s_kin
