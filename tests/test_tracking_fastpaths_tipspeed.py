@@ -79,9 +79,9 @@ def test_straight_tip_profile_equals_the_band_route(tip_calls):
         straight += 1
         s, prof, _ = tracker._tip_profile(det, s_expected)
         s_ref, prof_ref = _general_straight_profile(tracker, det, s_expected)
-        assert prof.dtype == prof_ref.dtype
+        assert prof_ref.dtype == np.float32 and prof.dtype == np.float64
         np.testing.assert_array_equal(s, s_ref)
-        np.testing.assert_array_equal(prof, prof_ref)  # NaN where NaN
+        np.testing.assert_array_equal(prof, prof_ref.astype(np.float64))  # NaN where NaN
     assert straight > 40
 
 

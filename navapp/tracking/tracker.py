@@ -97,6 +97,7 @@ __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
 _E, _PHI, _KAPPA, _B = 0, 1, 2, 3
 _NAN = float("nan")
+_NAN64 = np.float64("nan")  # np.where(..., float32, _NAN64) is float64
 # added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
 _DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
 
@@ -1021,7 +1022,7 @@ class NeedleTracker:
         Read from a short band around the expected tip along the same curve as the
         detection band, rows every ``tip_step_s_mm`` (the detection band's rows may
         be coarser: the shape varies slowly along the needle, its end does not).
-        Returns arc lengths (M,) mm, the intensity (M,) (mean of three samples
+        Returns arc lengths (M,) mm, the intensity (M,) float64 (mean of three samples
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
         signal (a void there could not be seen), and, when ``past_pixels`` (an
         earlier frame of the same plane) is given, the pair (now, past) (M,) of the
@@ -1106,8 +1107,8 @@ class NeedleTracker:
                 centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             past = _centreline(past_pixels, band, centre_l, tang_l, y_det, step)
             now_past = (centre.copy(), past)
-        centre[~(visibility >= c.min_visibility)] = np.nan
-        return s, centre, now_past
+        # NaN where not visible, as float64 (the float32 values exactly) in the same call
+        return s, np.where(visibility >= c.min_visibility, centre, _NAN64), now_past
 
     def _tip_half_columns(self, detection_offset_mm: float | None, step: float) -> int:
         """Half width (columns of ``step`` mm) of the band read for the tip profile: the
@@ -1160,8 +1161,8 @@ class NeedleTracker:
         if c.moving_end and not self._end_confirmed:
             ref = self._reference(s_kin, prior)
         s, prof, now_past = self._tip_profile(det, s_expected, None if ref is None else ref[1])
-        finite = np.isfinite(prof)
-        if np.count_nonzero(finite) < 8:
+        seen = prof[np.isfinite(prof)]
+        if len(seen) < 8:
             return None
         if now_past is not None:
             moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
@@ -1172,8 +1173,6 @@ class NeedleTracker:
             # toward the static confirmation, which requires confirm_end_after
             # agreeing ends that advance with the robot's depth (the doubtful-end
             # check below would only repeat the moving end that found nothing)
-        prof = prof.astype(np.float64)  # once for profile_noise and find_void_end
-        seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
             s, prof, s_expected, c.end_search_mm, noise, sigma_floor_mm=c.sigma_end_floor_mm
@@ -1228,7 +1227,6 @@ class NeedleTracker:
         finite = np.isfinite(prof)
         if np.count_nonzero(finite) < 0.8 * len(prof):
             return None
-        prof = prof.astype(np.float64)  # once for profile_noise and find_void_end
         seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
