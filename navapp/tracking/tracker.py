@@ -1016,7 +1016,7 @@ class NeedleTracker:
         )
 
     # ------------------------------------------------------------------- tip
-    def _tip_profile(self, det: Detection, s_expected: float, past_pixels=None):
+    def _tip_profile(self, det: Detection, s_expected: float):
         """Intensity profile along the detection around ``s_expected``.
 
         Read from a short band around the expected tip along the same curve as the
@@ -1024,10 +1024,11 @@ class NeedleTracker:
         be coarser: the shape varies slowly along the needle, its end does not).
         Returns arc lengths (M,) mm, the intensity (M,) float64 (mean of three samples
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
-        signal (a void there could not be seen), and, when ``past_pixels`` (an
-        earlier frame of the same plane) is given, the pair (now, past) (M,) of the
-        unmasked centreline intensity in this frame and in that one at the same
-        points (else None).
+        signal (a void there could not be seen), and what :meth:`_now_past` needs to
+        read an earlier frame at the same points: (the unmasked centreline intensity
+        (M,), the detection's lateral offset from the band's curve (M,) mm, the curve's
+        points and tangents (M, 2) when they were computed, else None), or None when
+        the window is too short.
         """
         c = self.config
         band = det.band
@@ -1101,14 +1102,22 @@ class NeedleTracker:
         side -= floor
         side /= max(top - floor, 1e-12)
         visibility = side
-        now_past = None
-        if past_pixels is not None:
-            if centre_l is None:
-                centre_l, tang_l = base.points_local(s), base.tangents_local(s)
-            past = _centreline(past_pixels, band, centre_l, tang_l, y_det, step)
-            now_past = (centre.copy(), past)
+        curve_local = None if centre_l is None else (centre_l, tang_l)
         # NaN where not visible, as float64 (the float32 values exactly) in the same call
-        return s, np.where(visibility >= c.min_visibility, centre, _NAN64), now_past
+        prof = np.where(visibility >= c.min_visibility, centre, _NAN64)
+        return s, prof, (centre, y_det, curve_local)
+
+    def _now_past(self, det: Detection, s: np.ndarray, samples: tuple, past_pixels):
+        """The pair (now, past) (M,) of the unmasked centreline intensity in this frame and
+        in ``past_pixels`` (an earlier frame of the same plane) at the points of
+        :meth:`_tip_profile`'s arc lengths ``s`` (M,) mm, from its ``samples``: this
+        frame's profile is read once, the earlier frame only when it is needed."""
+        centre, y_det, curve_local = samples
+        band = det.band
+        if curve_local is None:
+            curve_local = band.shape.points_local(s), band.shape.tangents_local(s)
+        past = _centreline(past_pixels, band, *curve_local, y_det, band.step_y)
+        return centre, past
 
     def _tip_half_columns(self, detection_offset_mm: float | None, step: float) -> int:
         """Half width (columns of ``step`` mm) of the band read for the tip profile: the
@@ -1160,11 +1169,12 @@ class NeedleTracker:
         ref = None
         if c.moving_end and not self._end_confirmed:
             ref = self._reference(s_kin, prior)
-        s, prof, now_past = self._tip_profile(det, s_expected, None if ref is None else ref[1])
+        s, prof, samples = self._tip_profile(det, s_expected)
         seen = prof[np.isfinite(prof)]
         if len(seen) < 8:
             return None
-        if now_past is not None:
+        if ref is not None:
+            now_past = self._now_past(det, s, samples, ref[1])
             moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
             if moved is not None or not c.static_end_without_motion:
                 return moved
@@ -1179,7 +1189,7 @@ class NeedleTracker:
         )
         if (
             end is not None
-            and now_past is None
+            and ref is None
             and c.moving_end
             and c.end_validate_mm > 0
             and abs(end.arc_mm - s_expected) > c.end_validate_mm
@@ -1187,10 +1197,9 @@ class NeedleTracker:
             # a doubtful association (rare): let the needle's motion arbitrate
             ref = self._reference(s_kin, prior)
             if ref is not None:
-                s2, _, now_past = self._tip_profile(det, s_expected, ref[1])
-                moved = None
-                if now_past is not None and len(s2) >= 8:
-                    moved = self._moving_end(s2, now_past, s_kin - ref[0], s_expected)
+                # this frame's profile as read above (at least 8 finite samples)
+                now_past = self._now_past(det, s, samples, ref[1])
+                moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
                 if moved is None and c.doubtful_end_needs_motion:
                     return None
                 if moved is None or abs(moved.arc_mm - end.arc_mm) <= c.end_validate_mm:
