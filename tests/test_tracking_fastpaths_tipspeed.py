@@ -10,7 +10,8 @@ import pytest
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking import tracker as tracker_module
-from navapp.tracking.roi import StraightBand, line_lateral_offset
+from navapp.tracking.curve import ArcShape
+from navapp.tracking.roi import StraightBand, line_lateral_coefficients, line_lateral_offset
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.stats import median_rows, median_sorted, percentile
 from navapp.tracking.tip import find_void_end, profile_noise
@@ -204,3 +205,14 @@ def test_profile_noise_and_median_sorted_equal_the_percentile_formulation(seed):
         if len(d):
             want = 1.4826 * percentile(np.abs(d - percentile(d, 50.0)), 50.0) / math.sqrt(2.0)
         assert profile_noise(x) == want
+
+
+def test_line_lateral_coefficients_in_floats_equal_the_array_offsets():
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        base = ArcShape(float(rng.normal(0, 3)), float(rng.normal(0, 0.3)), 0.0)
+        other = ArcShape(float(rng.normal(0, 3)), float(rng.normal(0, 0.3)), 0.0)
+        s = np.arange(float(rng.uniform(-5, 40)), 80.0, 0.352)
+        intercept, slope = line_lateral_coefficients(base, other)
+        want = line_lateral_offset(base, other, s)
+        assert [intercept + slope * x for x in s.tolist()] == want.tolist()

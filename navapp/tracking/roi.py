@@ -31,6 +31,7 @@ __all__ = [
     "band_half_width",
     "column_mask_tables",
     "lateral_offset",
+    "line_lateral_coefficients",
     "line_lateral_offset",
     "sample_across",
     "straighten_band",
@@ -323,7 +324,16 @@ def column_mask_tables(n_half: int, edge: int) -> tuple[np.ndarray, np.ndarray]:
 
 def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.ndarray:
     """:func:`lateral_offset` of the line ``other`` from the line ``base`` at arc lengths
-    ``s`` (R,) mm, in closed form: for two lines it is affine in ``s``.
+    ``s`` (R,) mm, in closed form: for two lines it is affine in ``s``,
+    ``intercept + slope * s`` (:func:`line_lateral_coefficients`).
+    """
+    intercept, slope = line_lateral_coefficients(base, other)
+    return intercept + slope * np.asarray(s, dtype=np.float64)
+
+
+def line_lateral_coefficients(base: ArcShape, other: ArcShape) -> tuple[float, float]:
+    """(intercept mm, slope) of :func:`line_lateral_offset`: the offset at arc length ``s``
+    is ``intercept + slope * s`` (also as Python floats, value for value the same).
 
     With ``d = phi_other - phi_base`` and ``de = e_other - e_base``: across the base's
     normal the offset is ``de cos(phi_base) + s sin d``, along its tangent
@@ -333,9 +343,7 @@ def line_lateral_offset(base: ArcShape, other: ArcShape, s: np.ndarray) -> np.nd
     d = other.phi - base.phi
     de = other.e - base.e
     sd, cd = math.sin(d), math.cos(d)
-    intercept = de * (math.cos(base.phi) - math.sin(base.phi) * sd)
-    slope = sd * (2.0 - cd)
-    return intercept + slope * np.asarray(s, dtype=np.float64)
+    return de * (math.cos(base.phi) - math.sin(base.phi) * sd), sd * (2.0 - cd)
 
 
 def lateral_offset(

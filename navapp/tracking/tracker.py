@@ -67,6 +67,7 @@ from navapp.tracking.roi import (
     band_half_width,
     column_mask_tables,
     lateral_offset,
+    line_lateral_coefficients,
     line_lateral_offset,
     sample_across,
     straighten_band,
@@ -1026,9 +1027,9 @@ class NeedleTracker:
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
         signal (a void there could not be seen), and what :meth:`_now_past` needs to
         read an earlier frame at the same points: (the unmasked centreline intensity
-        (M,), the detection's lateral offset from the band's curve (M,) mm, the curve's
-        points and tangents (M, 2) when they were computed, else None), or None when
-        the window is too short.
+        (M,), the detection's lateral offset from the band's curve (M,) mm, or None
+        for two lines (then computed there), the curve's points and tangents (M, 2)
+        when they were computed, else None), or None when the window is too short.
         """
         c = self.config
         band = det.band
@@ -1049,10 +1050,13 @@ class NeedleTracker:
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
             # the same interpolation across its columns as sample_across; the detection's
-            # offset from the band's line is affine in s, so its first and last values
-            # give the band's width (the largest |offset|) and both line warps
-            y_det = line_lateral_offset(base, det.shape, s)
-            y_first, y_last = float(y_det[0]), float(y_det[-1])
+            # offset from the band's line is affine in s (line_lateral_offset), so its
+            # first and last values, as floats, give the band's width (the largest
+            # |offset|) and both line warps
+            intercept, slope = line_lateral_coefficients(base, det.shape)
+            y_first = intercept + slope * s_start
+            y_last = intercept + slope * float(s[-1])
+            y_det = None  # the whole (M,) offset only for an earlier frame's read
             n_half = self._tip_half_columns(max(abs(y_first), abs(y_last)), step)
             columns = self._tip_columns.get((n_half, step))
             if columns is None:  # a few distinct widths per plane: each built once
@@ -1114,6 +1118,8 @@ class NeedleTracker:
         frame's profile is read once, the earlier frame only when it is needed."""
         centre, y_det, curve_local = samples
         band = det.band
+        if y_det is None:
+            y_det = line_lateral_offset(band.shape, det.shape, s)
         if curve_local is None:
             curve_local = band.shape.points_local(s), band.shape.tangents_local(s)
         past = _centreline(past_pixels, band, *curve_local, y_det, band.step_y)
