@@ -14,7 +14,7 @@ from navapp.tracking.curve import ArcShape
 from navapp.tracking.roi import StraightBand, line_lateral_coefficients, line_lateral_offset
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.stats import median_rows, median_sorted, percentile
-from navapp.tracking.tip import find_void_end, profile_noise
+from navapp.tracking.tip import darkened_start, find_void_end, profile_noise
 
 
 class _RecordingTracker(NeedleTracker):
@@ -216,3 +216,38 @@ def test_line_lateral_coefficients_in_floats_equal_the_array_offsets():
         intercept, slope = line_lateral_coefficients(base, other)
         want = line_lateral_offset(base, other, s)
         assert [intercept + slope * x for x in s.tolist()] == want.tolist()
+
+
+def _numpy_darkened_start(s, loss, end_mm, min_loss):
+    """darkened_start with its backward scan as numpy calls (the replaced formulation)."""
+    j = int(np.searchsorted(s, end_mm)) - 1
+    if j < 1 or j >= len(s) or not loss[j] >= min_loss:
+        return float("nan")
+    below = np.nonzero(~(loss[: j + 1] >= min_loss))[0]
+    if len(below) == 0:
+        return float("nan")
+    k = int(below[-1])
+    if not np.isfinite(loss[k]):
+        return float("nan")
+    frac = (min_loss - loss[k]) / max(loss[k + 1] - loss[k], 1e-12)
+    return float(s[k] + frac * (s[k + 1] - s[k]))
+
+
+def test_darkened_start_equals_its_numpy_formulation():
+    rng = np.random.default_rng(4)
+    seen = 0
+    for trial in range(2000):
+        m = int(rng.integers(3, 80))
+        s = np.arange(m) * 0.352 + float(rng.uniform(-5, 30))
+        loss = rng.uniform(-0.2, 1.0, m)
+        if trial % 3 == 0:
+            loss[rng.random(m) < 0.2] = np.nan
+        if trial % 4 == 0:
+            loss = np.round(loss, 1)  # samples exactly at the level
+        end_mm = float(rng.uniform(s[0] - 1, s[-1] + 1))
+        for min_loss in (0.3, float(rng.uniform(0, 1))):
+            want = _numpy_darkened_start(s, loss, end_mm, min_loss)
+            got = darkened_start(s, loss, end_mm, min_loss)
+            assert (math.isnan(want) and math.isnan(got)) or got == want
+            seen += not math.isnan(want)
+    assert seen > 100

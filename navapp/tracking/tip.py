@@ -21,7 +21,7 @@ a filtered state, so a single artifact gap or distractor cannot move the tip.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -316,8 +316,8 @@ def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) 
     void that was already there, or in dark tissue, a ratio would be noise.
     """
     past = np.asarray(past, dtype=np.float64)
-    ok = np.isfinite(past)
-    level = percentile(past[ok], 90.0) if ok.any() else 0.0
+    seen = past[np.isfinite(past)]
+    level = percentile(seen, 90.0) if len(seen) else 0.0
     if level <= 0:
         return np.full(past.shape, np.nan)
     return (past - np.asarray(now, dtype=np.float64)) / np.maximum(past, floor_fraction * level)
@@ -337,18 +337,20 @@ def darkened_start(
     """
     s = np.asarray(profile_s, dtype=np.float64)
     loss = np.asarray(loss, dtype=np.float64)
-    j = int(np.searchsorted(s, end_mm)) - 1
+    j = int(s.searchsorted(end_mm)) - 1
     if j < 1 or j >= len(s) or not loss[j] >= min_loss:
         return float("nan")
-    dark = loss[: j + 1] >= min_loss  # NaN: not darkened
-    below = np.nonzero(~dark)[0]
-    if len(below) == 0:
+    # the last sample not darkened (NaN: not darkened), scanning back from j in Python
+    # floats (the stretch is a few dozen samples at most; the same comparisons)
+    values = loss[: j + 1].tolist()
+    k = j
+    while k >= 0 and values[k] >= min_loss:
+        k -= 1
+    if k < 0 or not math.isfinite(values[k]):  # k + 1 .. j are darkened
         return float("nan")
-    k = int(below[-1])  # the last sample not darkened; k + 1 .. j are
-    if not np.isfinite(loss[k]):
-        return float("nan")
-    frac = (min_loss - loss[k]) / max(loss[k + 1] - loss[k], 1e-12)
-    return float(s[k] + frac * (s[k + 1] - s[k]))
+    frac = (min_loss - values[k]) / max(values[k + 1] - values[k], 1e-12)
+    s_k, s_next = float(s[k]), float(s[k + 1])
+    return s_k + frac * (s_next - s_k)
 
 
 def find_moving_end(
@@ -379,11 +381,12 @@ def find_moving_end(
     edge qualifies.
     """
     s = np.asarray(profile_s, dtype=np.float64)
-    gain = -np.asarray(loss, dtype=np.float64)
-    ok = np.isfinite(gain)
-    if np.count_nonzero(ok) < 8 or advance_mm <= inner_mm[1]:
+    loss = np.asarray(loss, dtype=np.float64)
+    gain = -loss
+    seen = gain[np.isfinite(gain)]
+    if len(seen) < 8 or advance_mm <= inner_mm[1]:
         return None
-    noise = max(profile_noise(gain[ok]), 1e-9)
+    noise = max(profile_noise(seen), 1e-9)
     end = find_void_end(
         s,
         gain,
@@ -396,10 +399,10 @@ def find_moving_end(
     )
     if end is None:
         return None
-    start = darkened_start(s, -gain, end.arc_mm, 0.5 * end.contrast * noise)
+    start = darkened_start(s, loss, end.arc_mm, 0.5 * end.contrast * noise)
     if not end.arc_mm - start >= advance_mm - length_tolerance_mm:  # NaN: no stretch
         return None
-    return replace(end, moved=True)
+    return ArtifactEnd(end.arc_mm, end.sigma_mm, end.contrast, True)  # replace(moved=True)
 
 
 @dataclass(frozen=True)
