@@ -21,14 +21,14 @@ a filtered state, so a single artifact gap or distractor cannot move the tip.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.result import TipSource
-from navapp.tracking.stats import median_rows, percentile
+from navapp.tracking.stats import median_rows, median_sorted, percentile
 
 __all__ = [
     "ArtifactEnd",
@@ -232,47 +232,62 @@ def find_void_end(
     if stop - first < 3:
         return None
     m = stop - first  # candidates j = first .. stop - 1
-    # both windows of every candidate, one copy and one median: the rows
-    # v[j - b : j - a + 1] (before) then v[j + a : j + b + 1] (beyond), cut from the
-    # sliding windows of v
+    # both windows of every candidate j, v[j - b : j - a + 1] (before) and
+    # v[j + a : j + b + 1] (beyond), are sliding windows of v starting at j - b and
+    # j + a: one copy and one median of the windows starting at first - b .. stop + a - 1
+    # (m + a + b of them, each window's median once; the before windows are the first
+    # m, the beyond windows the m from a + b on)
     # (np.ndarray over v's buffer: as_strided's Python wrapper costs more than the rest)
     vc = np.ascontiguousarray(v)
     win = np.ndarray((n - width + 1, width), np.float64, vc, 0, (8, 8))
-    both = np.concatenate((win[first - b : stop - b], win[first + a : stop + a]))
-    med = median_rows(both, overwrite_input=True)  # ``both`` is this call's copy
-    before, beyond = med[:m], med[m:]
+    med = median_rows(win[first - b : stop + a].copy(), overwrite_input=True)
+    before, beyond = med[:m], med[a + b : a + b + m]
     stepv = beyond - before
     if not math.isfinite(float(stepv.sum())):
         # (a finite difference means both medians are finite)
-        ok = np.isfinite(before) & np.isfinite(beyond)
-        stepv = np.where(ok, stepv, -np.inf)
+        finite = np.isfinite(med)
+        stepv = np.where(finite[:m] & finite[a + b : a + b + m], stepv, -np.inf)
     noise = max(float(noise), 1e-12)
-    best_val = float(stepv.max())
-    if not np.isfinite(best_val) or best_val < min_step * noise:
+    # the rest reads a few dozen values: Python floats (the same IEEE comparisons and
+    # arithmetic as numpy's element-wise ones, without a dozen small-array calls)
+    steps = stepv.tolist()  # no NaN (a non-finite step is -inf or +inf)
+    best_val = max(steps)  # np.max's value
+    if not math.isfinite(best_val) or best_val < min_step * noise:
         return None
-    inner = stepv[1:-1]  # local maxima among the interior candidates
-    peaks = (inner >= stepv[:-2]) & (inner >= stepv[2:])
-    peaks &= inner >= max(relative_peak * best_val, min_step * noise)
-    cand = peaks.nonzero()[0] + 1
-    if len(cand) == 0:
-        cand = np.array([int(stepv.argmax())])
-    j = int(cand[np.abs(s[cand + first] - expected_mm).argmin()])
+    # the local maximum among the interior candidates of at least ``threshold`` nearest
+    # to expected_mm (the first of equally near ones, as argmin)
+    threshold = max(relative_peak * best_val, min_step * noise)
+    s_cand = s[first:stop].tolist()
+    j, nearest = -1, math.inf
+    for q in range(1, m - 1):
+        x = steps[q]
+        if x >= threshold and x >= steps[q - 1] and x >= steps[q + 1]:
+            d = abs(s_cand[q] - expected_mm)
+            if d < nearest:
+                j, nearest = q, d
+    if j < 0:
+        j = steps.index(best_val)  # argmax: the first largest
     i = first + j
-    half = 0.5 * (before[j] + beyond[j])
+    half = 0.5 * (float(before[j]) + float(beyond[j]))
     # refine: the upward crossing of half-way nearest to the candidate, within the windows
     lo_i, hi_i = max(i - b, 0), min(i + b, n - 2)
-    seg = v[lo_i : hi_i + 2]
-    cross = ((seg[:-1] < half) & (seg[1:] >= half)).nonzero()[0]
-    if len(cross):
-        k = int(cross[np.abs(cross + lo_i - i).argmin()]) + lo_i
-        frac = (half - v[k]) / max(v[k + 1] - v[k], 1e-12)
-        end = float(s[k] + frac * step)
-        slope = (v[k + 1] - v[k]) / step
+    seg = v[lo_i : hi_i + 2].tolist()
+    k, nearest = -1, math.inf
+    for q in range(len(seg) - 1):
+        if seg[q] < half <= seg[q + 1]:
+            d = abs(q + lo_i - i)
+            if d < nearest:
+                k, nearest = q, d
+    if k >= 0:
+        v0, v1 = seg[k], seg[k + 1]
+        frac = (half - v0) / max(v1 - v0, 1e-12)
+        end = float(s[k + lo_i]) + frac * step
+        slope = (v1 - v0) / step
     else:
         end = float(s[i])
-        slope = stepv[j] / max(inner_mm[1], step)
+        slope = steps[j] / max(inner_mm[1], step)
     sigma = max(sigma_floor_mm, noise / max(abs(slope), 1e-12))
-    return ArtifactEnd(end, float(sigma), float(stepv[j] / noise))
+    return ArtifactEnd(end, float(sigma), steps[j] / noise)
 
 
 def profile_noise(values: np.ndarray) -> float:
@@ -281,8 +296,13 @@ def profile_noise(values: np.ndarray) -> float:
     d = v[1:] - v[:-1]  # np.diff without its wrapper
     if len(d) == 0:
         return 0.0
-    mad = percentile(np.abs(d - percentile(d, 50.0)), 50.0)
-    return 1.4826 * mad / math.sqrt(2.0)
+    # percentile(abs(d - percentile(d, 50)), 50) in d's own buffer: sorted, the deviations
+    # from its median in place, sorted again (the same order statistics, no copies)
+    d.sort()
+    d -= median_sorted(d)
+    np.abs(d, out=d)
+    d.sort()
+    return 1.4826 * median_sorted(d) / math.sqrt(2.0)
 
 
 def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) -> np.ndarray:
@@ -296,8 +316,8 @@ def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) 
     void that was already there, or in dark tissue, a ratio would be noise.
     """
     past = np.asarray(past, dtype=np.float64)
-    ok = np.isfinite(past)
-    level = percentile(past[ok], 90.0) if ok.any() else 0.0
+    seen = past[np.isfinite(past)]
+    level = percentile(seen, 90.0) if len(seen) else 0.0
     if level <= 0:
         return np.full(past.shape, np.nan)
     return (past - np.asarray(now, dtype=np.float64)) / np.maximum(past, floor_fraction * level)
@@ -317,18 +337,20 @@ def darkened_start(
     """
     s = np.asarray(profile_s, dtype=np.float64)
     loss = np.asarray(loss, dtype=np.float64)
-    j = int(np.searchsorted(s, end_mm)) - 1
+    j = int(s.searchsorted(end_mm)) - 1
     if j < 1 or j >= len(s) or not loss[j] >= min_loss:
         return float("nan")
-    dark = loss[: j + 1] >= min_loss  # NaN: not darkened
-    below = np.nonzero(~dark)[0]
-    if len(below) == 0:
+    # the last sample not darkened (NaN: not darkened), scanning back from j in Python
+    # floats (the stretch is a few dozen samples at most; the same comparisons)
+    values = loss[: j + 1].tolist()
+    k = j
+    while k >= 0 and values[k] >= min_loss:
+        k -= 1
+    if k < 0 or not math.isfinite(values[k]):  # k + 1 .. j are darkened
         return float("nan")
-    k = int(below[-1])  # the last sample not darkened; k + 1 .. j are
-    if not np.isfinite(loss[k]):
-        return float("nan")
-    frac = (min_loss - loss[k]) / max(loss[k + 1] - loss[k], 1e-12)
-    return float(s[k] + frac * (s[k + 1] - s[k]))
+    frac = (min_loss - values[k]) / max(values[k + 1] - values[k], 1e-12)
+    s_k, s_next = float(s[k]), float(s[k + 1])
+    return s_k + frac * (s_next - s_k)
 
 
 def find_moving_end(
@@ -359,11 +381,12 @@ def find_moving_end(
     edge qualifies.
     """
     s = np.asarray(profile_s, dtype=np.float64)
-    gain = -np.asarray(loss, dtype=np.float64)
-    ok = np.isfinite(gain)
-    if np.count_nonzero(ok) < 8 or advance_mm <= inner_mm[1]:
+    loss = np.asarray(loss, dtype=np.float64)
+    gain = -loss
+    seen = gain[np.isfinite(gain)]
+    if len(seen) < 8 or advance_mm <= inner_mm[1]:
         return None
-    noise = max(profile_noise(gain[ok]), 1e-9)
+    noise = max(profile_noise(seen), 1e-9)
     end = find_void_end(
         s,
         gain,
@@ -376,10 +399,10 @@ def find_moving_end(
     )
     if end is None:
         return None
-    start = darkened_start(s, -gain, end.arc_mm, 0.5 * end.contrast * noise)
+    start = darkened_start(s, loss, end.arc_mm, 0.5 * end.contrast * noise)
     if not end.arc_mm - start >= advance_mm - length_tolerance_mm:  # NaN: no stretch
         return None
-    return replace(end, moved=True)
+    return ArtifactEnd(end.arc_mm, end.sigma_mm, end.contrast, True)  # replace(moved=True)
 
 
 @dataclass(frozen=True)
@@ -399,7 +422,7 @@ def fuse_tip(
     kin_arc: float, kin_var: float, img_arc: float | None, img_var: float | None
 ) -> FusedTip:
     """Inverse-variance fusion of the robot's and the image's tip arc length (mm, mm^2)."""
-    if img_arc is None or img_var is None or not np.isfinite(img_arc) or img_var <= 0:
+    if img_arc is None or img_var is None or not math.isfinite(img_arc) or img_var <= 0:
         return FusedTip(float(kin_arc), float(kin_var), 0.0)
     w = kin_var / (kin_var + img_var)
     return FusedTip(

@@ -67,6 +67,7 @@ from navapp.tracking.roi import (
     band_half_width,
     column_mask_tables,
     lateral_offset,
+    line_lateral_coefficients,
     line_lateral_offset,
     sample_across,
     straighten_band,
@@ -97,6 +98,7 @@ __all__ = ["Detection", "NeedleTracker", "TrackerConfig", "track_sequence"]
 
 _E, _PHI, _KAPPA, _B = 0, 1, 2, 3
 _NAN = float("nan")
+_NAN64 = np.float64("nan")  # np.where(..., float32, _NAN64) is float64
 # added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
 _DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
 
@@ -364,8 +366,9 @@ class NeedleTracker:
         self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-        # the tip band's column offsets (mm) per (half count, step), read only
-        self._tip_columns: dict[tuple[int, float], np.ndarray] = {}
+        # the tip band's columns per (half count, step), read only:
+        # (count, first offset mm, spacing mm)
+        self._tip_columns: dict[tuple[int, float], tuple[int, float, float]] = {}
         # (robot arc mm, pixels, prior) of the last tracked frames, for the moving end
         # (before the image end's confirmation; after it, to check doubtful ends)
         self._tip_history: deque = deque(maxlen=self.config.moving_end_history)
@@ -1014,18 +1017,19 @@ class NeedleTracker:
         )
 
     # ------------------------------------------------------------------- tip
-    def _tip_profile(self, det: Detection, s_expected: float, past_pixels=None):
+    def _tip_profile(self, det: Detection, s_expected: float):
         """Intensity profile along the detection around ``s_expected``.
 
         Read from a short band around the expected tip along the same curve as the
         detection band, rows every ``tip_step_s_mm`` (the detection band's rows may
         be coarser: the shape varies slowly along the needle, its end does not).
-        Returns arc lengths (M,) mm, the intensity (M,) (mean of three samples
+        Returns arc lengths (M,) mm, the intensity (M,) float64 (mean of three samples
         across the centreline), NaN where both sides ``valley_offset_mm`` away lack
-        signal (a void there could not be seen), and, when ``past_pixels`` (an
-        earlier frame of the same plane) is given, the pair (now, past) (M,) of the
-        unmasked centreline intensity in this frame and in that one at the same
-        points (else None).
+        signal (a void there could not be seen), and what :meth:`_now_past` needs to
+        read an earlier frame at the same points: (the unmasked centreline intensity
+        (M,), the detection's lateral offset from the band's curve (M,) mm, or None
+        for two lines (then computed there), the curve's points and tangents (M, 2)
+        when they were computed, else None), or None when the window is too short.
         """
         c = self.config
         band = det.band
@@ -1045,30 +1049,44 @@ class NeedleTracker:
         centre_l = tang_l = None  # the band curve's points and tangents, when needed
         if band.is_straight and det.shape.kappa == 0.0 and band.all_inside:
             # a small straight band at the tip rows, sampled with one affine warp, then
-            # the same interpolation across its columns as sample_across
-            y_det = line_lateral_offset(base, det.shape, s)
-            n_half = self._tip_half_columns(y_det, step)
-            y = self._tip_columns.get((n_half, step))
-            if y is None:  # a few distinct widths per plane: each built once
+            # the same interpolation across its columns as sample_across; the detection's
+            # offset from the band's line is affine in s (line_lateral_offset), so its
+            # first and last values, as floats, give the band's width (the largest
+            # |offset|) and both line warps
+            intercept, slope = line_lateral_coefficients(base, det.shape)
+            y_first = intercept + slope * s_start
+            y_last = intercept + slope * float(s[-1])
+            y_det = None  # the whole (M,) offset only for an earlier frame's read
+            n_half = self._tip_half_columns(max(abs(y_first), abs(y_last)), step)
+            columns = self._tip_columns.get((n_half, step))
+            if columns is None:  # a few distinct widths per plane: each built once
                 y = np.arange(-n_half, n_half + 1) * step
-                self._tip_columns[(n_half, step)] = y
-            tip_band = StraightBand(
-                band.geometry, band.reference, base, s, y, np.zeros(len(s)), all_inside=True
+                columns = (len(y), float(y[0]), float(y[1] - y[0]))
+                self._tip_columns[(n_half, step)] = columns
+            n_cols, y0, dy = columns
+            tip_strip = cv2.warpAffine(
+                np.ascontiguousarray(det.pixels, dtype=np.float32),
+                _tip_band_affine(band, s_start, float(s[1]) - s_start, y0, dy),
+                (n_cols, len(s)),
+                None,
+                cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                cv2.BORDER_REPLICATE,
             )
-            tip_strip = tip_band.sample(det.pixels)
-            rows = range(len(s))  # every row (_along_lines reads the first two and the count)
             # the centre's three columns and the two sides, each equally spaced
             v = c.valley_offset_mm
-            across = _along_lines(tip_band, tip_strip, y_det, -step, step, 3, rows)
-            sides = _along_lines(tip_band, tip_strip, y_det, -v, 2.0 * v, 2, rows)
-            centre = (across[:, 0] + across[:, 1] + across[:, 2]) / 3.0
+            per_row = (y_last - y_first) / max(len(s) - 1, 1)
+            across = _tip_lines(tip_strip, y_first, per_row, y0, dy, -step, step, 3)
+            sides = _tip_lines(tip_strip, y_first, per_row, y0, dy, -v, 2.0 * v, 2)
+            centre = across[:, 0] + across[:, 1]
+            centre += across[:, 2]
+            centre /= 3.0
             side = np.minimum(sides[:, 0], sides[:, 1])
         else:
             offsets = np.array([-c.valley_offset_mm, -step, 0.0, step, c.valley_offset_mm])
             centre_l, tang_l = base.points_local(s), base.tangents_local(s)
             y_det = lateral_offset(centre_l, tang_l, det.shape, s)
             # an arc's band keeps its width (see _tip_half_columns)
-            n_half = self._tip_half_columns(np.zeros(0), step)
+            n_half = self._tip_half_columns(None, step)
             grid = sample_across(
                 det.pixels,
                 band.geometry,
@@ -1083,30 +1101,45 @@ class NeedleTracker:
             centre = (grid[:, 1] + grid[:, 2] + grid[:, 3]) / 3.0  # = mean(axis=1), cheaper
             side = np.minimum(grid[:, 0], grid[:, 4])
         floor, top = det.strip_range
-        visibility = (side - floor) / max(top - floor, 1e-12)
-        now_past = None
-        if past_pixels is not None:
-            if centre_l is None:
-                centre_l, tang_l = base.points_local(s), base.tangents_local(s)
-            past = _centreline(past_pixels, band, centre_l, tang_l, y_det, step)
-            now_past = (centre.copy(), past)
-        centre[~(visibility >= c.min_visibility)] = np.nan
-        return s, centre, now_past
+        # (side - floor) / max(top - floor, 1e-12) in side's own buffer (the same values)
+        floor, top = float(floor), float(top)
+        side -= floor
+        side /= max(top - floor, 1e-12)
+        visibility = side
+        curve_local = None if centre_l is None else (centre_l, tang_l)
+        # NaN where not visible, as float64 (the float32 values exactly) in the same call
+        prof = np.where(visibility >= c.min_visibility, centre, _NAN64)
+        return s, prof, (centre, y_det, curve_local)
 
-    def _tip_half_columns(self, y_det: np.ndarray, step: float) -> int:
+    def _now_past(self, det: Detection, s: np.ndarray, samples: tuple, past_pixels):
+        """The pair (now, past) (M,) of the unmasked centreline intensity in this frame and
+        in ``past_pixels`` (an earlier frame of the same plane) at the points of
+        :meth:`_tip_profile`'s arc lengths ``s`` (M,) mm, from its ``samples``: this
+        frame's profile is read once, the earlier frame only when it is needed."""
+        centre, y_det, curve_local = samples
+        band = det.band
+        if y_det is None:
+            y_det = line_lateral_offset(band.shape, det.shape, s)
+        if curve_local is None:
+            curve_local = band.shape.points_local(s), band.shape.tangents_local(s)
+        past = _centreline(past_pixels, band, *curve_local, y_det, band.step_y)
+        return centre, past
+
+    def _tip_half_columns(self, detection_offset_mm: float | None, step: float) -> int:
         """Half width (columns of ``step`` mm) of the band read for the tip profile: the
-        sides ``valley_offset_mm`` beside the detection, which lies ``y_det`` (M,) mm
-        beside the band's curve, plus two columns for the interpolation.
+        sides ``valley_offset_mm`` beside the detection, which lies up to
+        ``detection_offset_mm`` (the largest |offset| over the band's rows) beside the
+        band's curve, plus two columns for the interpolation.
 
-        ``y_det`` is ignored with ``tip_band_follows_detection`` off, or when empty (arcs):
-        in the first frame the band's curve is the robot's prior and the detection may lie
-        the robot's entry error (1.5 mm) beside it, so the sides fell outside the band and
-        no end was seen.
+        ``detection_offset_mm`` is ignored with ``tip_band_follows_detection`` off, or when
+        None (arcs): in the first frame the band's curve is the robot's prior and the
+        detection may lie the robot's entry error (1.5 mm) beside it, so the sides fell
+        outside the band and no end was seen.
         """
         c = self.config
         reach = c.valley_offset_mm + 2.0 * step
-        if c.tip_band_follows_detection and len(y_det):
-            reach += float(np.max(np.abs(y_det)))
+        if c.tip_band_follows_detection and detection_offset_mm is not None:
+            reach += detection_offset_mm
         return math.ceil(reach / step)
 
     def _reference(self, s_kin: float, prior: PlanePrior):
@@ -1142,11 +1175,12 @@ class NeedleTracker:
         ref = None
         if c.moving_end and not self._end_confirmed:
             ref = self._reference(s_kin, prior)
-        s, prof, now_past = self._tip_profile(det, s_expected, None if ref is None else ref[1])
-        finite = np.isfinite(prof)
-        if np.count_nonzero(finite) < 8:
+        s, prof, samples = self._tip_profile(det, s_expected)
+        seen = prof[np.isfinite(prof)]
+        if len(seen) < 8:
             return None
-        if now_past is not None:
+        if ref is not None:
+            now_past = self._now_past(det, s, samples, ref[1])
             moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
             if moved is not None or not c.static_end_without_motion:
                 return moved
@@ -1155,14 +1189,13 @@ class NeedleTracker:
             # toward the static confirmation, which requires confirm_end_after
             # agreeing ends that advance with the robot's depth (the doubtful-end
             # check below would only repeat the moving end that found nothing)
-        seen = prof[finite]
         noise = max(profile_noise(seen), 1e-6 * float(np.abs(seen).max()))
         end = find_void_end(
             s, prof, s_expected, c.end_search_mm, noise, sigma_floor_mm=c.sigma_end_floor_mm
         )
         if (
             end is not None
-            and now_past is None
+            and ref is None
             and c.moving_end
             and c.end_validate_mm > 0
             and abs(end.arc_mm - s_expected) > c.end_validate_mm
@@ -1170,10 +1203,9 @@ class NeedleTracker:
             # a doubtful association (rare): let the needle's motion arbitrate
             ref = self._reference(s_kin, prior)
             if ref is not None:
-                s2, _, now_past = self._tip_profile(det, s_expected, ref[1])
-                moved = None
-                if now_past is not None and len(s2) >= 8:
-                    moved = self._moving_end(s2, now_past, s_kin - ref[0], s_expected)
+                # this frame's profile as read above (at least 8 finite samples)
+                now_past = self._now_past(det, s, samples, ref[1])
+                moved = self._moving_end(s, now_past, s_kin - ref[0], s_expected)
                 if moved is None and c.doubtful_end_needs_motion:
                     return None
                 if moved is None or abs(moved.arc_mm - end.arc_mm) <= c.end_validate_mm:
@@ -1336,13 +1368,15 @@ class NeedleTracker:
         c = self.config
         f = self._filter
         x, P = f.x, f.P
-        kin_arc = s_kin + x[_B]
-        kin_var = P[_B, _B] + c.depth_noise_mm**2
+        # the offset and its variance as floats (the same sums, in Python floats)
+        p_b = float(P[_B, _B])
+        kin_arc = s_kin + float(x[_B])
+        kin_var = p_b + c.depth_noise_mm**2
         if end is None:
             tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
             if tentative is not None:
                 return tentative
-            return kin_arc, tip_source_for_weight(1.0 - P[_B, _B] / c.sigma_depth_mm**2)
+            return kin_arc, tip_source_for_weight(1.0 - p_b / c.sigma_depth_mm**2)
         img_arc = end.arc_mm - c.void_tip_offset_mm
         img_var = end.sigma_mm**2
         z = img_arc - s_kin
@@ -1434,6 +1468,60 @@ def _along_lines(
         values,
         m,
         (n_offsets, len(rows)),
+        None,
+        cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        cv2.BORDER_CONSTANT,
+        _NAN,
+    )
+
+
+def _tip_band_affine(
+    band: StraightBand, s_first: float, step_s: float, y_first: float, step_y: float
+) -> np.ndarray:
+    """(2, 3) frame pixel (column, row) of the strip (column, row) indices of the short
+    straight band along ``band``'s line with rows ``s_first + i step_s`` and columns
+    ``y_first + j step_y`` (mm): what ``StraightBand(...)._pixel_affine`` of that band
+    gives (the same pose and float operations), without building the band."""
+    sr, sc = band.geometry.pixel_spacing
+    u0, v0, tu, tv = band.shape.pose_plane(band.reference, s_first)
+    return np.array(
+        [
+            [-tv * step_y / sc, tu * step_s / sc, (u0 - y_first * tv) / sc],
+            [tu * step_y / sr, tv * step_s / sr, (v0 + y_first * tu) / sr],
+        ]
+    )
+
+
+def _tip_lines(
+    strip: np.ndarray,
+    y_det_first: float,
+    per_row: float,
+    y_first: float,
+    step_y: float,
+    first_offset: float,
+    offset_step: float,
+    n_offsets: int,
+) -> np.ndarray:
+    """:func:`_along_lines` of the tip band's ``strip`` (R, C) float32 on every row, from
+    floats: the detection lies ``y_det_first + i per_row`` mm beside the band's line on
+    row ``i``, the strip's columns at ``y_first + j step_y`` mm; the offsets are
+    ``first_offset + k offset_step`` (k < n_offsets, mm). The same matrix (the same
+    float operations, ``every`` 1 and ``r0`` 0) and warp, without the band. (R, K) float32.
+    """
+    m = np.array(
+        [
+            [
+                offset_step / step_y,
+                per_row / step_y,
+                (y_det_first + first_offset - y_first) / step_y,
+            ],
+            [0.0, 1.0, 0.0],
+        ]
+    )
+    return cv2.warpAffine(
+        strip,
+        m,
+        (n_offsets, strip.shape[0]),
         None,
         cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         cv2.BORDER_CONSTANT,
