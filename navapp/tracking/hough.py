@@ -381,11 +381,11 @@ def fit_arc(
     """
     q = np.asarray(local_points, dtype=np.float64)
     unit = weights is None
-    w_all = np.ones(len(q)) if unit else np.asarray(weights, dtype=np.float64)
+    w_all = None if unit else np.asarray(weights, dtype=np.float64)
     shape = initial
     n_par = 3 if fit_kappa else 2
     lo_s, hi_s = s_range
-    bounded = np.isfinite(lo_s) or np.isfinite(hi_s)
+    bounded = math.isfinite(lo_s) or math.isfinite(hi_s)
     if n_par == 2 and initial.kappa == 0.0:
         return _fit_line(
             q,
@@ -400,6 +400,8 @@ def fit_arc(
             points_h,
             unit,
         )
+    if unit:
+        w_all = np.ones(len(q))
 
     def inliers(shape: ArcShape, band: float):
         s, lat = shape.coordinates_local(q)
@@ -451,7 +453,7 @@ def fit_arc(
 
 def _fit_line(
     q: np.ndarray,
-    w_all: np.ndarray,
+    w_all: np.ndarray | None,
     shape: ArcShape,
     band_mm: float,
     correlation_mm: float,
@@ -466,6 +468,11 @@ def _fit_line(
     fewer array passes: the points as homogeneous rows ``(x, y, 1)`` (3, N), so one
     product gives the arc length, the lateral offset and a row of ones, (3, N), and one
     more all the weighted moments of the normal equations (equal up to float rounding).
+
+    The iterations keep ``(e, phi)`` as floats and solve the 2x2 normal equations
+    inline (the arithmetic of :func:`_solve_small`, without its dispatch); with unit
+    weights the inlier count is the moments' sum of ones (exact), not a second pass.
+    ``w_all`` may be None when ``unit_weights``.
     """
     if points_h is not None:
         q3 = points_h
@@ -476,63 +483,73 @@ def _fit_line(
     two_sided = bounded and math.isfinite(lo_s) and math.isfinite(hi_s)
     mid_s, half_s = 0.5 * (lo_s + hi_s), 0.5 * (hi_s - lo_s)
 
-    def inliers(shape: ArcShape, band: float):
-        c, sn = math.cos(shape.phi), math.sin(shape.phi)
-        e = shape.e
+    def inliers(e: float, phi: float, band: float):
+        c, sn = math.cos(phi), math.sin(phi)
         # (s, lateral, 1) of every point: the rotation of coordinates_local, then the
         # start point's offsets; with an s range, a fourth row s - its middle, so one
         # |.| <= limit test covers the band and the range
-        rows = [[c, sn, -e * sn], [-sn, c, -e * c], [0.0, 0.0, 1.0]]
         if two_sided:
-            rows.append([c, sn, -e * sn - mid_s])
-        g = np.array(rows) @ q3
+            rows = (c, sn, -e * sn, -sn, c, -e * c, 0.0, 0.0, 1.0, c, sn, -e * sn - mid_s)
+            g = np.array(rows).reshape(4, 3) @ q3
+            inl = np.abs(g[1::2]) <= np.array(((band,), (half_s,)))
+            return g[:3], g[1], inl[0] & inl[1]
+        g = np.array((c, sn, -e * sn, -sn, c, -e * c, 0.0, 0.0, 1.0)).reshape(3, 3) @ q3
         s, lat = g[0], g[1]
-        if two_sided:
-            inl = np.abs(g[1::2]) <= np.array([[band], [half_s]])
-            inl = inl[0] & inl[1]
-            return g[:3], s, lat, inl
         inl = np.abs(lat) <= band
         if bounded:
             inl &= s >= lo_s
             inl &= s <= hi_s
-        return g, s, lat, inl
+        return g, lat, inl
 
-    def moments(g: np.ndarray, w: np.ndarray) -> np.ndarray:
+    def moments(g: np.ndarray, inl: np.ndarray) -> list:
         # (3, 3): sum w (s, lat, 1)^T (s, lat, 1)
-        return (g * w) @ g.T
+        return ((g * inl if unit_weights else g * (w_all * inl)) @ g.T).tolist()
 
+    e, phi = shape.e, shape.phi
     for it in range(iterations):
         band = band_mm if it == 0 else 0.5 * band_mm + 0.5 * band_mm / (it + 1)
-        g, s, lat, inl = inliers(shape, band)
-        if int(np.count_nonzero(inl)) < 6:
+        g, lat, inl = inliers(e, phi, band)
+        if not unit_weights and int(np.count_nonzero(inl)) < 6:
             return None
-        m = moments(g, inl if unit_weights else w_all * inl).tolist()
-        m1 = m[0][2]
-        delta = _solve_small((m[2][2], m1, m1, m[0][0]), (m[1][2], m[0][1]))
-        if delta is None:
+        m = moments(g, inl)
+        if unit_weights and m[2][2] < 6.0:  # the sum of ones: the inlier count
             return None
-        shape = ArcShape(shape.e + delta[0], shape.phi + delta[1], shape.kappa)
-        if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
+        # _solve_small((m22, m02, m02, m00), (m12, m01)) in line
+        a00, a01, a11 = m[2][2], m[0][2], m[0][0]
+        det = a00 * a11 - a01 * a01
+        if not math.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a00 * a11):
+            return None
+        b0, b1 = m[1][2], m[0][1]
+        d_e = (a11 * b0 - a01 * b1) / det
+        d_phi = (a00 * b1 - a01 * b0) / det
+        e, phi = e + d_e, phi + d_phi
+        if abs(d_e) < 1e-4 and abs(d_phi) < 1e-6:
             break
-    g, s, lat, inl = inliers(shape, 0.5 * band_mm)
-    if int(np.count_nonzero(inl)) < 6:
+    g, lat, inl = inliers(e, phi, 0.5 * band_mm)
+    if not unit_weights and int(np.count_nonzero(inl)) < 6:
         return None
-    m = moments(g, inl if unit_weights else w_all * inl).tolist()
+    m = moments(g, inl)
     wsum = m[2][2]
+    if unit_weights and wsum < 6.0:
+        return None
     if wsum <= 0:
         return None
     rms = math.sqrt(m[1][1] / wsum)
-    si = s[inl]
-    extent = float(si.max() - si.min())
+    si = g[0][inl]
+    # np.maximum.reduce: ndarray.max's value without its Python wrapper
+    extent = float(np.maximum.reduce(si) - np.minimum.reduce(si))
     covered = max(extent, correlation_mm)
     scale = (covered / correlation_mm) / wsum
     m1 = m[0][2] * scale
-    cov = np.zeros((3, 3))
-    inv = _solve_small((wsum * scale, m1, m1, m[0][0] * scale), None)
-    if inv is None:
+    # the inverse of _solve_small((a00, m1, m1, a11), None) scaled by rms^2, in floats
+    a00, a11 = wsum * scale, m[0][0] * scale
+    det = a00 * a11 - m1 * m1
+    if not math.isfinite(det) or abs(det) <= 1e-300 or abs(det) <= 1e-15 * abs(a00 * a11):
         return None
-    cov[:2, :2] = rms * rms * inv
-    return ArcFit(shape, cov, rms, inl, s, lat, extent)
+    r2 = rms * rms
+    off = r2 * (-m1 / det)
+    cov = np.array(((r2 * (a11 / det), off, 0.0), (off, r2 * (a00 / det), 0.0), (0.0, 0.0, 0.0)))
+    return ArcFit(ArcShape(e, phi, shape.kappa), cov, rms, inl, g[0], lat, extent)
 
 
 def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
