@@ -240,7 +240,7 @@ class ArcShape:
             dv = 10.0 * (c * ty + sn * tx)
             p1 = (u0 / sc, v0 / sr)
             p2 = ((u0 + du) / sc, (v0 + dv) / sr)
-            return NeedleModel("line", line_normal_form(p1, p2))
+            return NeedleModel.of_floats("line", line_normal_form(p1, p2))
         # start_local, ref.to_plane and geometry.plane_to_pixel of the centre, in
         # scalars (the same operations in the same order)
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
@@ -251,7 +251,8 @@ class ArcShape:
         v = py + cx * ty + cy * tx
         sr, sc = geometry.pixel_spacing
         spacing = 0.5 * (sr + sc)
-        return NeedleModel("arc", (u / sc, v / sr, abs(1.0 / k) / spacing))
+        params = (float(u / sc), float(v / sr), float(abs(1.0 / k) / spacing))
+        return NeedleModel.of_floats("arc", params)
 
 
 def line_normal_form(p1, p2) -> tuple[float, float]:

@@ -108,8 +108,17 @@ class KalmanFilter:
     def P(self) -> np.ndarray:
         return self._P.copy()
 
+    def state(self) -> list[float]:
+        """The state ``x`` as Python floats (no array copy)."""
+        return self._x.tolist()
+
     def predict(self, Q: np.ndarray | None = None) -> None:
-        self._x, self._P = predict(self._x, self._P, self._Q if Q is None else Q)
+        if Q is None:
+            # the random walk of :func:`predict`: the state stays (it is never written
+            # in place, so no copy is needed), the covariance grows by Q
+            self._P = self._P + self._Q
+            return
+        self._x, self._P = predict(self._x, self._P, Q)
 
     def distance2(self, z, R, H) -> float:
         y, S = innovation(self._x, self._P, z, R, H)
@@ -160,15 +169,18 @@ class KalmanFilter:
         m = len(z)
         x, P = self._x, self._P
         pht = P[:, :m]
-        S = P[:m, :m] + R
         y = z - x[:m]
         if m == 2:
-            a, b, c, d = S.ravel().tolist()
+            # S = P[:2, :2] + R element by element in floats (the same four sums)
+            (p00, p01), (p10, p11) = P[:2, :2].tolist()
+            (r00, r01), (r10, r11) = R.tolist()
+            a, b, c, d = p00 + r00, p01 + r01, p10 + r10, p11 + r11
             det = a * d - b * c
             if not (math.isfinite(det) and det > 0.0):
                 return GatedUpdate(False, float("inf"), gate)
             s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
         else:
+            S = P[:m, :m] + R
             try:
                 s_inv = inverse_3x3(S) if m == 3 else np.linalg.inv(S)
             except np.linalg.LinAlgError:

@@ -51,6 +51,18 @@ class NeedleModel:
             )
         object.__setattr__(self, "params", tuple(map(float, self.params)))
 
+    @classmethod
+    def of_floats(cls, kind: str, params: tuple[float, ...]) -> NeedleModel:
+        """The model ``NeedleModel(kind, params)`` for a caller that already holds a valid
+        ``kind`` and a tuple of Python floats of its size (:meth:`ArcShape.to_model`):
+        the same fields without checking and converting them again (the tracker makes
+        three models per frame)."""
+        model = object.__new__(cls)
+        fields = model.__dict__  # what the frozen dataclass's object.__setattr__ fills
+        fields["kind"] = kind
+        fields["params"] = params
+        return model
+
 
 @dataclass(frozen=True, eq=False)
 class TrackResult:
@@ -84,6 +96,42 @@ class TrackResult:
     insertion_depth_mm: float
     time_ms: float
     detection_tip_pixel: np.ndarray | None = None
+
+    @classmethod
+    def of(
+        cls,
+        instance: int,
+        status: TrackStatus,
+        tip_lps: np.ndarray | None,
+        tip_pixel: np.ndarray | None,
+        direction_lps: np.ndarray | None,
+        model: NeedleModel | None,
+        detection: NeedleModel | None,
+        prediction: NeedleModel | None,
+        tip_source: TipSource,
+        insertion_depth_mm: float,
+        time_ms: float,
+        detection_tip_pixel: np.ndarray | None = None,
+    ) -> TrackResult:
+        """``TrackResult(...)`` of the same arguments, filled in one dictionary update
+        instead of the frozen dataclass's twelve ``object.__setattr__`` calls (the
+        tracker's per-frame result; the same fields in the same order)."""
+        result = object.__new__(cls)
+        result.__dict__.update(
+            instance=instance,
+            status=status,
+            tip_lps=tip_lps,
+            tip_pixel=tip_pixel,
+            direction_lps=direction_lps,
+            model=model,
+            detection=detection,
+            prediction=prediction,
+            tip_source=tip_source,
+            insertion_depth_mm=insertion_depth_mm,
+            time_ms=time_ms,
+            detection_tip_pixel=detection_tip_pixel,
+        )
+        return result
 
     def to_row(self) -> ResultRow:
         """The results.csv row of this frame."""

@@ -362,6 +362,7 @@ class NeedleTracker:
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
         self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
+        self._model_cache: tuple | None = None  # (prior, (e, phi, kappa), its NeedleModel)
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's column offsets (mm) per (half count, step), read only
@@ -454,15 +455,15 @@ class NeedleTracker:
         prior = self._prior_for(frame.geometry)
         f = self._filter
         f.predict()
-        x_pred, P_pred = f.x, f.P
-        pred_shape = ArcShape.from_vector(x_pred[:3])
+        x_pred, P_pred = f.state(), f.P
+        pred_shape = ArcShape.from_vector(x_pred)
         kind = "arc" if self.curved else "line"
-        prediction_model = pred_shape.to_model(prior.reference, prior.geometry, kind)
+        prediction_model = self._model_of(pred_shape, prior, kind)
         s_kin = prior.arc_length(depth)
 
         detection = None
         if prior.visible_in_plane:
-            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + float(x_pred[_B]))
+            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
 
         accepted = False
         if detection is not None:
@@ -477,14 +478,17 @@ class NeedleTracker:
                 self._rejected.clear()
 
         # tip along the (updated) model
-        shape = ArcShape.from_vector(f.x[:3])
-        fused_arc = s_kin + float(f.x[_B])
+        x_now = f.state()
+        shape = ArcShape.from_vector(x_now)
+        fused_arc = s_kin + x_now[_B]
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
+            b_now = x_now[_B]
             if self.config.entry_start and not self._entry_done and not self._end_confirmed:
                 self._use_entry_start(detection, prior)
-            end = self._artifact_end(detection, s_kin + float(f.x[_B]), s_kin, prior)
+                b_now = f.state()[_B]  # the entry start may have corrected it
+            end = self._artifact_end(detection, s_kin + b_now, s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
             fused_arc, source = self._fuse_end(end, s_kin)
@@ -520,7 +524,7 @@ class NeedleTracker:
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
         )
         if lost:
-            return TrackResult(
+            return TrackResult.of(
                 frame.instance,
                 TrackStatus.LOST,
                 None,
@@ -551,8 +555,8 @@ class NeedleTracker:
             direction = direction / norm
         else:
             direction = normalize(direction)  # raises
-        model = shape.to_model(prior.reference, prior.geometry, kind)
-        return TrackResult(
+        model = self._model_of(shape, prior, kind)
+        return TrackResult.of(
             frame.instance,
             status,
             tip_lps,
@@ -566,6 +570,20 @@ class NeedleTracker:
             (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
+
+    def _model_of(self, shape: ArcShape, prior: PlanePrior, kind: str):
+        """``shape.to_model(prior.reference, prior.geometry, kind)``, kept for the last
+        shape asked: a frame's prediction is the last frame's estimate (a random walk)
+        and a frame without an update reports its prediction. Reused only for the same
+        prior and equal nonzero ``e`` and ``phi`` (a signed zero could round otherwise;
+        the sign of a zero ``kappa`` is not read), so the model is the one computed."""
+        key = (shape.e, shape.phi, shape.kappa)
+        cached = self._model_cache
+        if cached is not None and cached[0] is prior and cached[1] == key and 0.0 not in key[:2]:
+            return cached[2]
+        model = shape.to_model(prior.reference, prior.geometry, kind)
+        self._model_cache = (prior, key, model)
+        return model
 
     def _plane_axes(self, geometry: PlaneGeometry) -> tuple:
         """``geometry``'s origin, row and column directions as tuples of floats (LPS),
@@ -754,8 +772,23 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = _column_extreme(np.minimum, prof, centre.start, centre.stop)
-        left_lv = median_rows(prof[:, left_cols], finite=True)
-        right_lv = median_rows(prof[:, right_cols], finite=True)
+        n_prof = prof.shape[0]
+        if left_cols.stop - left_cols.start == right_cols.stop - right_cols.start:
+            # both sides' medians from one row sort of the (2 R', k) sides, left rows
+            # first (each row's median alone: the same values as two calls)
+            side_lv = median_rows(
+                np.concatenate((prof[:, left_cols], prof[:, right_cols])),
+                finite=True,
+                overwrite_input=True,
+            )
+        else:
+            side_lv = np.concatenate(
+                (
+                    median_rows(prof[:, left_cols], finite=True),
+                    median_rows(prof[:, right_cols], finite=True),
+                )
+            )
+        left_lv, right_lv = side_lv[:n_prof], side_lv[n_prof:]
         contrast = np.minimum(left_lv, right_lv) - floor
         if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
             # the test below needs contrast > (a positive fraction of the span >= 0):
@@ -767,7 +800,7 @@ class NeedleTracker:
         if ok.sum() < 8:
             return None
         prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
-        left_lv, right_lv = left_lv[ok], right_lv[ok]
+        side_lv = side_lv.reshape(2, n_prof)[:, ok]  # (2, n): the left, then the right levels
         mid = len(rel) // 2
         n = len(floor)
         # both sides at once (left rows first): walk outward from the centre to the
@@ -780,7 +813,8 @@ class NeedleTracker:
             seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
             seg[:n, : left.shape[1]] = left
             seg[n:, : right.shape[1]] = right
-        level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
+        # 0.5 (floor + side level) of the left rows, then the right ones
+        level = (0.5 * (side_lv + floor)).reshape(-1)
         above = seg >= level[:, None]
         first = above.argmax(axis=1)
         r2 = np.arange(2 * n)
@@ -991,14 +1025,15 @@ class NeedleTracker:
             rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
             rows_q[0] = prof
             rows_q[1:] = nulls.T
-            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True)
-            score, null = float(q_all[0]), q_all[1:]
+            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True).tolist()
+            score, null = q_all[0], q_all[1:]
         else:
-            null = percentile_columns(nulls, c.score_quantile)
+            null = percentile_columns(nulls, c.score_quantile).tolist()
             score = percentile(prof, c.score_quantile)
-        centre = percentile(null, 50.0)
+        # the null lines' median and median absolute deviation in floats (a dozen values)
+        centre = _median_of_floats(null)
         spread = max(
-            1.4826 * percentile(np.abs(null - centre), 50.0),
+            1.4826 * _median_of_floats([abs(v - centre) for v in null]),
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
@@ -1463,6 +1498,25 @@ def _column_extreme(ufunc, values: np.ndarray, start: int, stop: int) -> np.ndar
     for j in range(start + 2, stop):
         ufunc(out, values[:, j], out=out)
     return out
+
+
+def _median_of_floats(values: list[float]) -> float:
+    """``stats.percentile(values, 50.0)`` of a short list of floats (up to 16, the size
+    that :func:`stats.percentile_list` sorts as a Python list) without the array round
+    trip: the same sort, ranks and interpolation; longer lists go to ``percentile``."""
+    if len(values) > 16:
+        return percentile(np.array(values), 50.0)
+    part = sorted(values)
+    last = len(part) - 1
+    pos = 50.0 * last / 100.0
+    lo = min(int(pos), last)
+    t = pos - lo
+    x0 = part[lo]
+    if t == 0.0:
+        return x0
+    x1 = part[min(lo + 1, last)]
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
