@@ -223,3 +223,39 @@ def test_model_of_reuses_only_an_equal_nonzero_shape(tmp_path):
     assert minus == ArcShape(-0.0, 0.02).to_model(prior.reference, prior.geometry, "line")
     assert minus is not plus
     assert isinstance(prior.geometry, PlaneGeometry) and isinstance(prior.reference, Reference)
+
+
+def _reference_coordinates_local(shape, q):
+    """ArcShape.coordinates_local of a curved shape with the tiny-curvature test always
+    computed from every point (before the one-point lower bound)."""
+    c, sn = math.cos(shape.phi), math.sin(shape.phi)
+    k = shape.kappa
+    n = (-sn, c)
+    dx = q[:, 0]
+    dy = q[:, 1] - shape.e
+    along = dx * c + dy * sn
+    across = dy * c - dx * sn
+    extent = float(np.abs(along).max()) if along.size else 0.0
+    if abs(k) * extent < 1e-6:
+        return along, across - 0.5 * k * along * along
+    radius = 1.0 / k
+    cx, cy = -radius * n[0], -radius * n[1]
+    rx, ry = dx - radius * n[0], dy - radius * n[1]
+    dist = np.hypot(rx, ry)
+    ang = np.arctan2(cx * ry - cy * rx, cx * rx + cy * ry)
+    lateral = abs(radius) - dist if k > 0 else dist - abs(radius)
+    return ang / k, lateral
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_curved_coordinates_local_equal_the_full_tiny_curvature_test(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 300))
+    q = np.column_stack([rng.uniform(-3.0, 60.0, n), rng.normal(0.0, 2.0, n)])
+    if seed == 0:
+        q[-1] = (1e-3, 0.0)  # a last point too close to decide: the full test runs
+    for kappa in (1e-9, -3e-8, 2e-8, 1e-7, -1e-7, 1e-6, 3e-3, -1 / 300.0):
+        shape = ArcShape(float(rng.normal(0.0, 0.5)), float(rng.normal(0.0, 0.05)), kappa)
+        s, lat = shape.coordinates_local(q)
+        s_ref, lat_ref = _reference_coordinates_local(shape, q)
+        assert np.array_equal(s, s_ref) and np.array_equal(lat, lat_ref)

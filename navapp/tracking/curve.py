@@ -173,12 +173,20 @@ class ArcShape:
         n = (-sn, c)
         dx = q[:, 0]
         dy = q[:, 1] - self.e
-        along = dx * c + dy * sn
-        across = dy * c - dx * sn
-        extent = float(np.abs(along).max()) if along.size else 0.0
-        if abs(k) * extent < 1e-6:
-            # second-order correction keeps tiny curvatures consistent with the arc
-            return along, across - 0.5 * k * along * along
+        # the tiny-curvature test below reads max |along|; one point's |along| (its
+        # floats: the same two products and sum as the arrays') is a lower bound, and a
+        # rounded product is monotone, so a point that fails the test decides it
+        decided = False
+        if len(q):
+            x_last, y_last = q[-1].tolist()
+            decided = abs(k) * abs(x_last * c + (y_last - self.e) * sn) >= 1e-6
+        if not decided:
+            along = dx * c + dy * sn
+            across = dy * c - dx * sn
+            extent = float(np.abs(along).max()) if along.size else 0.0
+            if abs(k) * extent < 1e-6:
+                # second-order correction keeps tiny curvatures consistent with the arc
+                return along, across - 0.5 * k * along * along
         radius = 1.0 / k
         cx, cy = -radius * n[0], -radius * n[1]  # start point relative to the centre
         rx, ry = dx - radius * n[0], dy - radius * n[1]  # q relative to the centre

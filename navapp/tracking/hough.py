@@ -407,7 +407,8 @@ def fit_arc(
         s, lat = shape.coordinates_local(q)
         inl = np.abs(lat) <= band
         if bounded:
-            inl &= (s >= lo_s) & (s <= hi_s)
+            inl &= s >= lo_s
+            inl &= s <= hi_s
         return s, lat, inl
 
     for it in range(iterations):
@@ -435,11 +436,13 @@ def fit_arc(
     if int(np.count_nonzero(inl)) < 2 * n_par + 2:
         return None
     si, yi, wi = s[inl], lat[inl], w_all[inl]
-    wsum = float(wi.sum())
+    # np.add.reduce / np.maximum.reduce: ndarray.sum's and .max's values without their
+    # Python wrappers
+    wsum = float(np.add.reduce(wi))
     if wsum <= 0:
         return None
     rms = math.sqrt(float((wi * yi) @ yi) / wsum)
-    extent = float(si.max() - si.min())
+    extent = float(np.maximum.reduce(si) - np.minimum.reduce(si))
     covered = max(extent, correlation_mm)
     n_independent = covered / correlation_mm
     jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
@@ -559,8 +562,9 @@ def _normal_equations(s: np.ndarray, y: np.ndarray, w: np.ndarray, n_par: int):
     ``J^T W y`` as a tuple (see :func:`_solve_small`).
     """
     ws = w * s
-    # ``@`` of 1-D arrays is their dot product, without np.dot's Python dispatcher
-    m0, m1, m2 = float(w.sum()), float(ws.sum()), float(ws @ s)
+    # ``@`` of 1-D arrays is their dot product, without np.dot's Python dispatcher;
+    # np.add.reduce is ndarray.sum without its Python wrapper
+    m0, m1, m2 = float(np.add.reduce(w)), float(np.add.reduce(ws)), float(ws @ s)
     r0, r1 = float(w @ y), float(ws @ y)
     if n_par == 2:
         return (m0, m1, m1, m2), (r0, r1)

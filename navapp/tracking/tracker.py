@@ -797,7 +797,7 @@ class NeedleTracker:
         p1, p99 = percentile_list(prof, (1.0, 99.0))
         span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
-        if ok.sum() < 8:
+        if np.count_nonzero(ok) < 8:  # the mask's sum, without ndarray.sum's wrapper
             return None
         prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
         side_lv = side_lv.reshape(2, n_prof)[:, ok]  # (2, n): the left, then the right levels
