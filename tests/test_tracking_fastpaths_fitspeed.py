@@ -14,7 +14,7 @@ from navapp.tracking.hough import _solve_small, fit_arc
 from navapp.tracking.kalman import KalmanFilter, predict
 from navapp.tracking.result import NeedleModel, TipSource, TrackResult, TrackStatus
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
-from navapp.tracking.stats import median_rows, percentile
+from navapp.tracking.stats import percentile
 from navapp.tracking.tracker import NeedleTracker, _median_of_floats
 
 
@@ -113,20 +113,6 @@ def test_median_of_floats_equals_percentile():
             values = rng.normal(0.0, 1.0, n)
             values[rng.random(n) < 0.3] = 0.5  # ties
             assert _median_of_floats(values.tolist()) == percentile(values, 50.0)
-
-
-def test_side_medians_from_one_sort_equal_two_calls():
-    rng = np.random.default_rng(4)
-    prof = rng.normal(0.0, 1.0, (37, 21)).astype(np.float32)
-    for k in (4, 5, 17):
-        left, right = slice(0, k), slice(21 - k, 21)
-        both = median_rows(
-            np.concatenate((prof[:, left], prof[:, right])), finite=True, overwrite_input=True
-        )
-        alone = np.concatenate(
-            (median_rows(prof[:, left], finite=True), median_rows(prof[:, right], finite=True))
-        )
-        assert np.array_equal(both, alone)
 
 
 def test_needle_model_of_floats_is_the_constructed_model():

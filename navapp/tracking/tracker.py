@@ -772,23 +772,8 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = _column_extreme(np.minimum, prof, centre.start, centre.stop)
-        n_prof = prof.shape[0]
-        if left_cols.stop - left_cols.start == right_cols.stop - right_cols.start:
-            # both sides' medians from one row sort of the (2 R', k) sides, left rows
-            # first (each row's median alone: the same values as two calls)
-            side_lv = median_rows(
-                np.concatenate((prof[:, left_cols], prof[:, right_cols])),
-                finite=True,
-                overwrite_input=True,
-            )
-        else:
-            side_lv = np.concatenate(
-                (
-                    median_rows(prof[:, left_cols], finite=True),
-                    median_rows(prof[:, right_cols], finite=True),
-                )
-            )
-        left_lv, right_lv = side_lv[:n_prof], side_lv[n_prof:]
+        left_lv = median_rows(prof[:, left_cols], finite=True)
+        right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
         if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
             # the test below needs contrast > (a positive fraction of the span >= 0):
@@ -800,7 +785,7 @@ class NeedleTracker:
         if np.count_nonzero(ok) < 8:  # the mask's sum, without ndarray.sum's wrapper
             return None
         prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
-        side_lv = side_lv.reshape(2, n_prof)[:, ok]  # (2, n): the left, then the right levels
+        left_lv, right_lv = left_lv[ok], right_lv[ok]
         mid = len(rel) // 2
         n = len(floor)
         # both sides at once (left rows first): walk outward from the centre to the
@@ -813,8 +798,7 @@ class NeedleTracker:
             seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
             seg[:n, : left.shape[1]] = left
             seg[n:, : right.shape[1]] = right
-        # 0.5 (floor + side level) of the left rows, then the right ones
-        level = (0.5 * (side_lv + floor)).reshape(-1)
+        level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
         above = seg >= level[:, None]
         first = above.argmax(axis=1)
         r2 = np.arange(2 * n)
