@@ -948,14 +948,19 @@ class NeedleTracker:
             y_fit = y_fit[r]
         else:
             r, y_fit = rows, y_fit[rows]
-        pos = (
-            y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
-        ) / band.step_y
+        pos = y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :]
+        pos -= band.y[0]
+        pos /= band.step_y
         n_cols = values.shape[1]
         c0f = np.floor(pos)
         ok = (c0f >= 0) & (c0f < n_cols - 1)
-        f = pos - c0f
-        flat = np.clip(c0f, 0, n_cols - 2).astype(np.intp)
+        f = pos
+        f -= c0f  # the fraction, in the positions' buffer
+        # np.clip(c0f, 0, n_cols - 2) by two ufuncs in place (np.clip's Python wrapper
+        # costs more): the same integers once converted
+        np.maximum(c0f, 0.0, out=c0f)
+        np.minimum(c0f, n_cols - 2.0, out=c0f)
+        flat = c0f.astype(np.intp)
         flat += (r * n_cols)[:, None]
         vflat = values.reshape(-1)
         v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
