@@ -296,3 +296,22 @@ def test_along_equals_the_clip_version(tmp_path, curved):
     got = NeedleTracker._along(band, strip, y_fit, offsets, rows)
     ref = _reference_along(band, strip, y_fit, offsets, rows)
     assert np.isnan(got).any() and np.array_equal(got, ref, equal_nan=True)
+
+
+def test_band_rows_by_one_search_equal_the_two_sided_searches():
+    from types import SimpleNamespace
+
+    from navapp.tracking.tracker import _band_rows
+
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        s = np.sort(rng.uniform(-2.0, 60.0, int(rng.integers(1, 90))))
+        if rng.random() < 0.5:
+            s = np.round(s / 0.704) * 0.704  # repeated values and exact hits
+        band = SimpleNamespace(s=s)
+        for s_hi in (float(rng.choice(s)), float(rng.uniform(-3.0, 70.0)), 0.0, -2.0, math.inf):
+            for every in (1, 2, 3):
+                first = int(s.searchsorted(0.0, side="left"))
+                stop = int(s.searchsorted(s_hi, side="right"))
+                expected = np.arange(-(-first // every) * every, stop, every)
+                assert np.array_equal(_band_rows(band, 0.0, s_hi, every), expected)

@@ -362,7 +362,8 @@ class NeedleTracker:
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
         self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
-        self._model_cache: tuple | None = None  # (prior, (e, phi, kappa), its NeedleModel)
+        # (prior, (kind, e, phi, kappa), its NeedleModel): see _model_of
+        self._model_cache: tuple | None = None
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's column offsets (mm) per (half count, step), read only
@@ -577,9 +578,9 @@ class NeedleTracker:
         and a frame without an update reports its prediction. Reused only for the same
         prior and equal nonzero ``e`` and ``phi`` (a signed zero could round otherwise;
         the sign of a zero ``kappa`` is not read), so the model is the one computed."""
-        key = (shape.e, shape.phi, shape.kappa)
+        key = (kind, shape.e, shape.phi, shape.kappa)
         cached = self._model_cache
-        if cached is not None and cached[0] is prior and cached[1] == key and 0.0 not in key[:2]:
+        if cached is not None and cached[0] is prior and cached[1] == key and 0.0 not in key[1:3]:
             return cached[2]
         model = shape.to_model(prior.reference, prior.geometry, kind)
         self._model_cache = (prior, key, model)
@@ -1512,8 +1513,14 @@ def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> 
     """Indices (R',) of the band rows with ``s_lo <= s <= s_hi`` whose index is a multiple
     of ``every``, ascending (the band's ``s`` is sorted)."""
     every = max(int(every), 1)
-    first = int(band.s.searchsorted(s_lo, side="left"))
-    stop = int(band.s.searchsorted(s_hi, side="right"))
+    s = band.s
+    if math.isfinite(s_hi) and math.isfinite(float(s[-1])):
+        # both ends by one search: the count of s <= s_hi (side "right") is the count
+        # of s < the next float above s_hi (side "left"), for finite s and s_hi
+        first, stop = s.searchsorted((s_lo, math.nextafter(s_hi, math.inf))).tolist()
+    else:
+        first = int(s.searchsorted(s_lo, side="left"))
+        stop = int(s.searchsorted(s_hi, side="right"))
     return np.arange(-(-first // every) * every, stop, every)
 
 
