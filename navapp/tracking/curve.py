@@ -173,12 +173,20 @@ class ArcShape:
         n = (-sn, c)
         dx = q[:, 0]
         dy = q[:, 1] - self.e
-        along = dx * c + dy * sn
-        across = dy * c - dx * sn
-        extent = float(np.abs(along).max()) if along.size else 0.0
-        if abs(k) * extent < 1e-6:
-            # second-order correction keeps tiny curvatures consistent with the arc
-            return along, across - 0.5 * k * along * along
+        # the tiny-curvature test below reads max |along|; one point's |along| (its
+        # floats: the same two products and sum as the arrays') is a lower bound, and a
+        # rounded product is monotone, so a point that fails the test decides it
+        decided = False
+        if len(q):
+            x_last, y_last = q[-1].tolist()
+            decided = abs(k) * abs(x_last * c + (y_last - self.e) * sn) >= 1e-6
+        if not decided:
+            along = dx * c + dy * sn
+            across = dy * c - dx * sn
+            extent = float(np.abs(along).max()) if along.size else 0.0
+            if abs(k) * extent < 1e-6:
+                # second-order correction keeps tiny curvatures consistent with the arc
+                return along, across - 0.5 * k * along * along
         radius = 1.0 / k
         cx, cy = -radius * n[0], -radius * n[1]  # start point relative to the centre
         rx, ry = dx - radius * n[0], dy - radius * n[1]  # q relative to the centre
@@ -240,7 +248,7 @@ class ArcShape:
             dv = 10.0 * (c * ty + sn * tx)
             p1 = (u0 / sc, v0 / sr)
             p2 = ((u0 + du) / sc, (v0 + dv) / sr)
-            return NeedleModel("line", line_normal_form(p1, p2))
+            return NeedleModel.of_floats("line", line_normal_form(p1, p2))
         # start_local, ref.to_plane and geometry.plane_to_pixel of the centre, in
         # scalars (the same operations in the same order)
         k = self.kappa if abs(self.kappa) > 1e-9 else 1e-9
@@ -251,7 +259,8 @@ class ArcShape:
         v = py + cx * ty + cy * tx
         sr, sc = geometry.pixel_spacing
         spacing = 0.5 * (sr + sc)
-        return NeedleModel("arc", (u / sc, v / sr, abs(1.0 / k) / spacing))
+        params = (float(u / sc), float(v / sr), float(abs(1.0 / k) / spacing))
+        return NeedleModel.of_floats("arc", params)
 
 
 def line_normal_form(p1, p2) -> tuple[float, float]:

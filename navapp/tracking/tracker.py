@@ -364,6 +364,8 @@ class NeedleTracker:
         self._entry_done = False
         self._edge_columns_cache: dict[float, tuple] = {}
         self._axes_cache: tuple | None = None  # (geometry, its axes as floats)
+        # (prior, (kind, e, phi, kappa), its NeedleModel): see _model_of
+        self._model_cache: tuple | None = None
         # the band masks' row tables per (column count, cleared edge columns), read only
         self._mask_tables: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         # the tip band's columns per (half count, step), read only:
@@ -457,15 +459,15 @@ class NeedleTracker:
         prior = self._prior_for(frame.geometry)
         f = self._filter
         f.predict()
-        x_pred, P_pred = f.x, f.P
-        pred_shape = ArcShape.from_vector(x_pred[:3])
+        x_pred, P_pred = f.state(), f.P
+        pred_shape = ArcShape.from_vector(x_pred)
         kind = "arc" if self.curved else "line"
-        prediction_model = pred_shape.to_model(prior.reference, prior.geometry, kind)
+        prediction_model = self._model_of(pred_shape, prior, kind)
         s_kin = prior.arc_length(depth)
 
         detection = None
         if prior.visible_in_plane:
-            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + float(x_pred[_B]))
+            detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
 
         accepted = False
         if detection is not None:
@@ -480,14 +482,17 @@ class NeedleTracker:
                 self._rejected.clear()
 
         # tip along the (updated) model
-        shape = ArcShape.from_vector(f.x[:3])
-        fused_arc = s_kin + float(f.x[_B])
+        x_now = f.state()
+        shape = ArcShape.from_vector(x_now)
+        fused_arc = s_kin + x_now[_B]
         source = TipSource.KINEMATICS
         detection_tip_px = None
         if accepted:
+            b_now = x_now[_B]
             if self.config.entry_start and not self._entry_done and not self._end_confirmed:
                 self._use_entry_start(detection, prior)
-            end = self._artifact_end(detection, s_kin + float(f.x[_B]), s_kin, prior)
+                b_now = f.state()[_B]  # the entry start may have corrected it
+            end = self._artifact_end(detection, s_kin + b_now, s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
             fused_arc, source = self._fuse_end(end, s_kin)
@@ -523,7 +528,7 @@ class NeedleTracker:
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
         )
         if lost:
-            return TrackResult(
+            return TrackResult.of(
                 frame.instance,
                 TrackStatus.LOST,
                 None,
@@ -554,8 +559,8 @@ class NeedleTracker:
             direction = direction / norm
         else:
             direction = normalize(direction)  # raises
-        model = shape.to_model(prior.reference, prior.geometry, kind)
-        return TrackResult(
+        model = self._model_of(shape, prior, kind)
+        return TrackResult.of(
             frame.instance,
             status,
             tip_lps,
@@ -569,6 +574,20 @@ class NeedleTracker:
             (time.perf_counter() - t0) * 1000.0,
             detection_tip_pixel=detection_tip_px,
         )
+
+    def _model_of(self, shape: ArcShape, prior: PlanePrior, kind: str):
+        """``shape.to_model(prior.reference, prior.geometry, kind)``, kept for the last
+        shape asked: a frame's prediction is the last frame's estimate (a random walk)
+        and a frame without an update reports its prediction. Reused only for the same
+        prior and equal nonzero ``e`` and ``phi`` (a signed zero could round otherwise;
+        the sign of a zero ``kappa`` is not read), so the model is the one computed."""
+        key = (kind, shape.e, shape.phi, shape.kappa)
+        cached = self._model_cache
+        if cached is not None and cached[0] is prior and cached[1] == key and 0.0 not in key[1:3]:
+            return cached[2]
+        model = shape.to_model(prior.reference, prior.geometry, kind)
+        self._model_cache = (prior, key, model)
+        return model
 
     def _plane_axes(self, geometry: PlaneGeometry) -> tuple:
         """``geometry``'s origin, row and column directions as tuples of floats (LPS),
@@ -767,7 +786,7 @@ class NeedleTracker:
         p1, p99 = percentile_list(prof, (1.0, 99.0))
         span = float(p99 - p1)
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
-        if ok.sum() < 8:
+        if np.count_nonzero(ok) < 8:  # the mask's sum, without ndarray.sum's wrapper
             return None
         prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
         left_lv, right_lv = left_lv[ok], right_lv[ok]
@@ -933,14 +952,19 @@ class NeedleTracker:
             y_fit = y_fit[r]
         else:
             r, y_fit = rows, y_fit[rows]
-        pos = (
-            y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]
-        ) / band.step_y
+        pos = y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :]
+        pos -= band.y[0]
+        pos /= band.step_y
         n_cols = values.shape[1]
         c0f = np.floor(pos)
         ok = (c0f >= 0) & (c0f < n_cols - 1)
-        f = pos - c0f
-        flat = np.clip(c0f, 0, n_cols - 2).astype(np.intp)
+        f = pos
+        f -= c0f  # the fraction, in the positions' buffer
+        # np.clip(c0f, 0, n_cols - 2) by two ufuncs in place (np.clip's Python wrapper
+        # costs more): the same integers once converted
+        np.maximum(c0f, 0.0, out=c0f)
+        np.minimum(c0f, n_cols - 2.0, out=c0f)
+        flat = c0f.astype(np.intp)
         flat += (r * n_cols)[:, None]
         vflat = values.reshape(-1)
         v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
@@ -994,14 +1018,15 @@ class NeedleTracker:
             rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
             rows_q[0] = prof
             rows_q[1:] = nulls.T
-            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True)
-            score, null = float(q_all[0]), q_all[1:]
+            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True).tolist()
+            score, null = q_all[0], q_all[1:]
         else:
-            null = percentile_columns(nulls, c.score_quantile)
+            null = percentile_columns(nulls, c.score_quantile).tolist()
             score = percentile(prof, c.score_quantile)
-        centre = percentile(null, 50.0)
+        # the null lines' median and median absolute deviation in floats (a dozen values)
+        centre = _median_of_floats(null)
         spread = max(
-            1.4826 * percentile(np.abs(null - centre), 50.0),
+            1.4826 * _median_of_floats([abs(v - centre) for v in null]),
             c.min_null_spread * level.scale,
         )
         snr = (score - centre) / spread
@@ -1553,12 +1578,37 @@ def _column_extreme(ufunc, values: np.ndarray, start: int, stop: int) -> np.ndar
     return out
 
 
+def _median_of_floats(values: list[float]) -> float:
+    """``stats.percentile(values, 50.0)`` of a short list of floats (up to 16, the size
+    that :func:`stats.percentile_list` sorts as a Python list) without the array round
+    trip: the same sort, ranks and interpolation; longer lists go to ``percentile``."""
+    if len(values) > 16:
+        return percentile(np.array(values), 50.0)
+    part = sorted(values)
+    last = len(part) - 1
+    pos = 50.0 * last / 100.0
+    lo = min(int(pos), last)
+    t = pos - lo
+    x0 = part[lo]
+    if t == 0.0:
+        return x0
+    x1 = part[min(lo + 1, last)]
+    d = x1 - x0
+    return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+
+
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:
     """Indices (R',) of the band rows with ``s_lo <= s <= s_hi`` whose index is a multiple
     of ``every``, ascending (the band's ``s`` is sorted)."""
     every = max(int(every), 1)
-    first = int(band.s.searchsorted(s_lo, side="left"))
-    stop = int(band.s.searchsorted(s_hi, side="right"))
+    s = band.s
+    if math.isfinite(s_hi) and math.isfinite(float(s[-1])):
+        # both ends by one search: the count of s <= s_hi (side "right") is the count
+        # of s < the next float above s_hi (side "left"), for finite s and s_hi
+        first, stop = s.searchsorted((s_lo, math.nextafter(s_hi, math.inf))).tolist()
+    else:
+        first = int(s.searchsorted(s_lo, side="left"))
+        stop = int(s.searchsorted(s_hi, side="right"))
     return np.arange(-(-first // every) * every, stop, every)
 
 
