@@ -104,6 +104,13 @@ class PlanePrior:
         """Signed distance (mm) of the robot's needle from the plane at depth ``depth_mm``."""
         return float(_interp(depth_mm, self.depth_table, self.offplane_table))
 
+    def max_offplane(self, depth_mm: float) -> float:
+        """Largest distance (mm) from the plane of the robot's needle between its entry and
+        robot depth ``depth_mm``: the table's samples up to that depth and the depth itself."""
+        inside = self.offplane_table[: int(self.depth_table.searchsorted(depth_mm, "right"))]
+        here = abs(self.offplane(depth_mm))
+        return max(here, float(np.abs(inside).max())) if len(inside) else here
+
     def depth_for_arc(self, arc_mm: float) -> float:
         """Robot depth (mm) whose projection has in-plane arc length ``arc_mm``."""
         return float(_interp(arc_mm, self.arc_table, self.depth_table))

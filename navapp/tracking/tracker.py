@@ -223,7 +223,12 @@ class TrackerConfig:
     Band sampling: band_step_s_mm (row spacing along the needle of the detection
         band), tip_step_s_mm (row spacing of the short band read for the tip profile).
     Gating: gate_probability is fixed at 99.9 % (:data:`CHI2_999`).
-    Status: lost_after_missed (consecutive frames without detection before ``lost``).
+    Status: lost_after_missed (consecutive frames without detection before ``lost``);
+        max_offplane_mm (a frame whose plane lies further than this from some point of
+        the robot's inserted needle, or that the needle crosses rather than lies in,
+        cannot show it: the frame is not searched and is reported ``lost``, without a
+        tip, since a tip drawn in that plane would be the projection of a needle that
+        is elsewhere; it is not counted as a missed detection).
     Recovery: reinit_after consecutive, mutually consistent detections (or image tip
         ends) that the gate rejected restart the shape (or the depth offset) from
         them, with their covariance times reinit_inflation; for the depth offset
@@ -301,6 +306,7 @@ class TrackerConfig:
     entry_start_frames: int = 3
     sigma_depth_robot_mm: float = 1.5
     lost_after_missed: int = 40
+    max_offplane_mm: float = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -466,7 +472,10 @@ class NeedleTracker:
         s_kin = prior.arc_length(depth)
 
         detection = None
-        if prior.visible_in_plane:
+        in_plane = prior.visible_in_plane and (
+            prior.max_offplane(depth) <= self.config.max_offplane_mm
+        )
+        if in_plane:
             detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
 
         accepted = False
@@ -503,7 +512,7 @@ class NeedleTracker:
             self._missed = 0
             status = TrackStatus.TRACKED
         else:
-            self._missed += 1
+            self._missed += int(in_plane)
             status = TrackStatus.PREDICTED
             pb = f.P[_B, _B]
             source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
@@ -521,8 +530,10 @@ class NeedleTracker:
         tip_u, tip_v, tan_u, tan_v = shape.pose_plane(prior.reference, fused_arc)
         tip_col, tip_row = tip_u / sc, tip_v / sr
         tip_px = np.array([tip_col, tip_row])
-        lost = self._missed > self.config.lost_after_missed or not prior.geometry.contains_pixel(
-            tip_col, tip_row, margin=-20.0
+        lost = (
+            not in_plane
+            or self._missed > self.config.lost_after_missed
+            or not prior.geometry.contains_pixel(tip_col, tip_row, margin=-20.0)
         )
         detection_model = (
             detection.shape.to_model(prior.reference, prior.geometry, kind) if detection else None
