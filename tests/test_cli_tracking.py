@@ -183,6 +183,26 @@ def test_bad_input_through_a_real_process(thesis_seq, tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_a_reader_that_went_away_stops_the_output_quietly(thesis_seq):
+    """``navapp evaluate SEQ | head``: the pipe is closed before navapp prints its report."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "navapp", "evaluate", str(thesis_seq)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr
+    assert proc.returncode == 141  # 128 + SIGPIPE, as a shell reports a closed pipe
+
+
 # ----------------------------------------------------------- with the tracker
 @pytest.fixture
 def tracker():
