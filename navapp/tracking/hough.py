@@ -83,17 +83,31 @@ def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], 
 def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
     """:func:`_peak_refined` of a 2D accumulator (rows, columns) in scalars:
     the refined row and column of the maximum and its value."""
-    n_r, n_c = acc.shape
-    flat_i = int(acc.argmax())
+    return _peak_refined_votes(acc.ravel().tolist(), *acc.shape)
+
+
+def _peak_refined_votes(votes: list[float], n_r: int, n_c: int) -> tuple[float, float, float]:
+    """:func:`_peak_refined_2d` of the accumulator's values as a row-major list (a small
+    accumulator: Python's max and index instead of numpy calls on it). The first maximum,
+    as ``argmax``: ``max`` keeps the first of equal values and ``index`` finds the first
+    equal one; with a NaN (numpy's argmax returns the first NaN) numpy decides."""
+    top = max(votes)
+    if math.isnan(sum(votes)):
+        flat_i = int(np.argmax(votes))
+    else:
+        flat_i = votes.index(top)
     i, j = divmod(flat_i, n_c)
-    row = acc[i].tolist()
-    centre = row[j]
+    centre = votes[flat_i]
     rf = (
-        i + _parabolic_offset(float(acc[i - 1, j]), centre, float(acc[i + 1, j]))
+        i + _parabolic_offset(votes[flat_i - n_c], centre, votes[flat_i + n_c])
         if 0 < i < n_r - 1
         else float(i)
     )
-    cf = j + _parabolic_offset(row[j - 1], centre, row[j + 1]) if 0 < j < n_c - 1 else float(j)
+    cf = (
+        j + _parabolic_offset(votes[flat_i - 1], centre, votes[flat_i + 1])
+        if 0 < j < n_c - 1
+        else float(j)
+    )
     return rf, cf, float(centre)
 
 
@@ -131,16 +145,16 @@ def hough_lines_bounded(
     w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
     n_theta = 2 * math.ceil(dtheta / theta_step) + 1
     half_t = n_theta // 2
-    thetas = np.arange(-half_t, half_t + 1) * theta_step
-    thetas += theta0
+    # the angles as np.arange(-half_t, half_t + 1) * theta_step + theta0 computes them
+    # (the same IEEE operations on Python floats)
+    thetas = [i * theta_step + theta0 for i in range(-half_t, half_t + 1)]
     n_rho = 2 * math.ceil(drho / rho_step) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
     # rho bin of every point for every theta, (N, T): one matrix product
-    trig = np.empty((3, n_theta))
-    np.cos(thetas, out=trig[0])
-    np.sin(thetas, out=trig[1])
+    trig = np.array([thetas, thetas, [-rho_min / rho_step] * n_theta])
+    np.cos(trig[0], out=trig[0])
+    np.sin(trig[1], out=trig[1])
     trig[:2] *= 1.0 / rho_step
-    trig[2] = -rho_min / rho_step
     if points_h is not None:
         q = points_h.T @ trig  # (x, y, 1) . (cos, sin, -rho_min) / rho_step
     else:
@@ -154,12 +168,12 @@ def hough_lines_bounded(
     q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
     ri = q.astype(np.intp).ravel()
     full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
-    acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
-    if not acc.any() and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
+    votes = full[n_theta:-n_theta].tolist()  # the (n_rho, n_theta) accumulator, row-major
+    if not any(votes) and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
         # no point inside the window (an all-zero accumulator can also come from
         # zero weights: only the rows tell)
         return None
-    r_f, t_f, v = _peak_refined_2d(acc)
+    r_f, t_f, v = _peak_refined_votes(votes, n_rho, n_theta)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
 

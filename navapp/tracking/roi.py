@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -118,6 +119,23 @@ class StraightBand:
     y: np.ndarray
     half_width: np.ndarray
     all_inside: bool = False
+
+    @classmethod
+    def _of(cls, geometry, reference, shape, s, y, half_width, all_inside) -> StraightBand:
+        """``StraightBand(...)`` with the fields written straight into the new band's
+        ``__dict__``: the frozen dataclass's ``__init__`` sets them by one
+        ``object.__setattr__`` each (several microseconds per frame); the same band."""
+        band = object.__new__(cls)
+        band.__dict__.update(
+            geometry=geometry,
+            reference=reference,
+            shape=shape,
+            s=s,
+            y=y,
+            half_width=half_width,
+            all_inside=all_inside,
+        )
+        return band
 
     @_cached
     def step_s(self) -> float:
@@ -226,7 +244,8 @@ class StraightBand:
         """
         inside_t, ring_t = tables
         n = len(self.y) // 2
-        half = self._abs_y[n:]  # 0, step, 2 step, ... ascending
+        # 0, step, 2 step, ... ascending: |y| of both halves (y[n - j] = -y[n + j] exactly)
+        half = self.y[n:]
         inside = inside_t.take(half.searchsorted(self.half_width, side="right"), axis=0)
         ring = ring_t.take(
             half.searchsorted(self.half_width[::every] + extra_mm, side="right"), axis=0
@@ -429,11 +448,11 @@ def straighten_band(
     ds = step_mm if step_s_mm is None else float(step_s_mm)
     if s_end_mm - s_start_mm < 2 * ds:
         return None
-    s = np.arange(s_start_mm, s_end_mm + 0.5 * ds, ds)
+    s = _row_grid(s_start_mm, s_end_mm + 0.5 * ds, ds)
     widths = np.asarray(half_width(s), dtype=np.float64)
     y_max = float(widths.max()) + context_mm
     n_half = math.ceil(y_max / step_mm)
-    y = np.arange(-n_half, n_half + 1) * step_mm
+    y = _column_grid(n_half, step_mm)
     sr, sc = geometry.pixel_spacing
     last_c, last_r = geometry.columns - 1, geometry.rows - 1
     y0, y1 = float(y[0]), float(y[-1])
@@ -461,7 +480,7 @@ def straighten_band(
             and ends_r.min() >= 0
             and ends_r.max() <= last_r
         )
-    band = StraightBand(geometry, reference, shape, s, y, widths, all_inside)
+    band = StraightBand._of(geometry, reference, shape, s, y, widths, all_inside)
     if pose_first is not None:
         band.__dict__["_pose_first"] = pose_first  # the same call's result, kept
     if shape.kappa != 0.0:
@@ -472,3 +491,36 @@ def straighten_band(
     if not all_inside and not band.inside_frame.any():
         return None
     return band
+
+
+#: rows of the kept row grids (:func:`_row_grid`); longer bands take their own arange
+_ROW_GRID_ROWS = 2048
+
+
+@lru_cache(maxsize=16)
+def _long_row_grid(start: float, step: float) -> np.ndarray:
+    """``np.arange(start, ..., step)`` of ``_ROW_GRID_ROWS`` values, read-only."""
+    grid = np.arange(start, start + (_ROW_GRID_ROWS - 0.5) * step, step)[:_ROW_GRID_ROWS]
+    grid.flags.writeable = False
+    return grid
+
+
+def _row_grid(start: float, stop: float, step: float) -> np.ndarray:
+    """``np.arange(start, stop, step)`` (``step > 0``), read-only: a prefix of one grid kept
+    per (start, step). numpy fills an arange as ``start + i * delta`` from its first two
+    values, whatever the stop, and its length is ``ceil((stop - start) / step)``: the same
+    values as a new arange."""
+    n = math.ceil((stop - start) / step)
+    grid = _long_row_grid(start, step)
+    if not 0 < n <= len(grid):
+        return np.arange(start, stop, step)
+    return grid[:n]
+
+
+@lru_cache(maxsize=64)
+def _column_grid(n_half: int, step: float) -> np.ndarray:
+    """``np.arange(-n_half, n_half + 1) * step`` (2 n_half + 1,), read-only, kept: the band's
+    lateral columns, one of a few per sequence."""
+    y = np.arange(-n_half, n_half + 1) * step
+    y.flags.writeable = False
+    return y

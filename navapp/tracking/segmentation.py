@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -127,9 +128,8 @@ def valley_darkness(
     own = False  # whether ``img`` is this call's own buffer (not the caller's strip)
     if sx > 0 or sy > 0:
         own = True
-        img = cv2.GaussianBlur(
-            img, (0, 0), max(sx, 1e-3), sigmaY=max(sy, 1e-3), borderType=cv2.BORDER_REPLICATE
-        )
+        kx, ky = _gaussian_kernels(max(float(sx), 1e-3), max(float(sy), 1e-3))
+        img = cv2.sepFilter2D(img, -1, kx, ky, None, (-1, -1), 0.0, cv2.BORDER_REPLICATE)
     if value_range is None:
         lo, hi = np.percentile(img[::3, ::3], [1.0, 99.0])
     else:
@@ -148,14 +148,30 @@ def valley_darkness(
     # in place where possible: fewer strip-sized buffers keep the caches warmer (the
     # smoothed strip, when this call made it and the caller does not get it back,
     # holds the response: each sample is read before it is overwritten)
-    response = cv2.subtract(side, img, dst=img if own and not with_sides else None)
+    # numpy's subtraction (the same IEEE float32 results) has the lower call cost here,
+    # cv2's maximum with a scalar (numpy's checks for NaN)
+    response = np.subtract(side, img, out=img if own and not with_sides else None)
     cv2.max(response, 0.0, dst=response)
-    den = cv2.subtract(side, float(np.float32(lo)), dst=side)
+    den = np.subtract(side, np.float32(lo), out=side)
     cv2.max(den, float(np.float32(min_contrast * span)), dst=den)
     cv2.divide(response, den, dst=response)
     if with_sides:
         return response, sides, img
     return response
+
+
+@lru_cache(maxsize=8)
+def _gaussian_kernels(sigma_x: float, sigma_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (K, 1) float32 kernels ``cv2.GaussianBlur(img, (0, 0), sigma_x, sigmaY=sigma_y)``
+    builds for a float32 image (its size rule ``round(8 sigma + 1)``, made odd), kept:
+    ``cv2.sepFilter2D`` with them gives the blur's values (GaussianBlur filters with them
+    the same way) without building them on every call. Read-only."""
+    kernels = []
+    for sigma in (sigma_x, sigma_y):
+        kernel = cv2.getGaussianKernel(round(sigma * 4 * 2 + 1) | 1, sigma, cv2.CV_32F)
+        kernel.flags.writeable = False
+        kernels.append(kernel)
+    return kernels[0], kernels[1]
 
 
 @dataclass(frozen=True)

@@ -641,7 +641,10 @@ class NeedleTracker:
         geometry = prior.geometry
         step = min(geometry.pixel_spacing)
         diag = P.diagonal().tolist()
-        se, sp, sk, sb = (math.sqrt(max(diag[i], 0.0)) for i in (_E, _PHI, _KAPPA, _B))
+        se = math.sqrt(max(diag[_E], 0.0))
+        sp = math.sqrt(max(diag[_PHI], 0.0))
+        sk = math.sqrt(max(diag[_KAPPA], 0.0))
+        sb = math.sqrt(max(diag[_B], 0.0))
         s_end = s_tip + max(c.roi_ahead_mm, 3.0 * sb)
         if s_end < c.min_length_mm:
             return None
@@ -698,7 +701,7 @@ class NeedleTracker:
             return None
         rows_i, cols_i = np.divmod(flat, cand.shape[1])
         local, local_h = _local_points(band, rows_i, cols_i)
-        weights = (response.reshape(-1)[flat] - level.level).astype(np.float64)
+        weights = (response.take(flat) - level.level).astype(np.float64)  # take: flat indices
         peak = self._hough(local, weights, shape, se, sp, sk, P, local_h)
         if peak is None:
             return None
