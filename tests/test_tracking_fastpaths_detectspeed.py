@@ -17,7 +17,12 @@ from navapp.tracking.hough import (
     hough_lines_bounded,
 )
 from navapp.tracking.roi import StraightBand, _column_grid, _row_grid
-from navapp.tracking.segmentation import _gaussian_kernels, valley_darkness
+from navapp.tracking.segmentation import (
+    DarknessLevel,
+    _gaussian_kernels,
+    darkness_level,
+    valley_darkness,
+)
 
 
 def _valley_reference(strip, offset_px, smooth_px, min_contrast, value_range):
@@ -61,7 +66,7 @@ def test_valley_darkness_equals_the_reference(seed):
         smooth = (float(rng.uniform(0.3, 2.0)), float(rng.uniform(0.3, 2.0)))
         k = int(rng.integers(2, 10))
         lo, hi = np.percentile(strip[::3, ::3], [1.0, 99.0]).tolist()
-        for contrast in (0.5, 0.15):
+        for contrast in (0.5, 0.15, 0.0):  # 0: cv2's division (0 where den is 0)
             got = valley_darkness(strip, k, smooth, contrast, value_range=(lo, hi))
             ref = _valley_reference(strip, k, smooth, contrast, (lo, hi))
             assert np.array_equal(got, ref)
@@ -194,3 +199,50 @@ def test_line_hough_equals_the_reference(seed):
             assert got is None
         else:
             assert (got.rho, got.theta, got.votes) == ref
+
+
+def test_darkness_level_of_equals_the_dataclass_constructor():
+    level = darkness_level(np.random.default_rng(0).random(500).astype(np.float32))
+    same = DarknessLevel(level.background, level.noise, level.peak, level.level)
+    assert level == same and level.usable and level.scale == same.scale
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        level.level = 0.0
+
+
+def test_band_pixel_affine_is_the_nested_formula():
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.7, 0.4), 200, 200)
+    ref = Reference(np.array([20.0, 30.0]), np.array([0.8, 0.6]))
+    band = StraightBand(
+        g,
+        ref,
+        ArcShape(0.3, 0.05, 0.0),
+        np.arange(-2.0, 30.0, 0.5),
+        np.arange(-8, 9) * 0.4,
+        np.full(64, 2.0),
+        True,
+    )
+    sr, sc = g.pixel_spacing
+    u0, v0, tu, tv = band.shape.pose_plane(ref, float(band.s[0]))
+    dy, ds, y0 = band.step_y, band.step_s, float(band.y[0])
+    nested = np.array(
+        [
+            [-tv * dy / sc, tu * ds / sc, (u0 - y0 * tv) / sc],
+            [tu * dy / sr, tv * ds / sr, (v0 + y0 * tu) / sr],
+        ]
+    )
+    got = band._pixel_affine
+    assert got.shape == (2, 3) and got.flags.c_contiguous and np.array_equal(got, nested)
+
+
+def test_line_hough_with_and_without_homogeneous_points_agree():
+    rng = np.random.default_rng(5)
+    pts = rng.uniform([0, -3], [50, 3], (300, 2))
+    w = rng.uniform(0.1, 1.0, 300)
+    h = np.ones((3, 300))
+    h[:2] = pts.T
+    kw = dict(rho0=0.0, theta0=math.pi / 2, drho=3.0, dtheta=0.1, rho_step=0.4, theta_step=0.01)
+    a = hough_lines_bounded(pts, w, **kw)
+    b = hough_lines_bounded(h[:2].T, w, points_h=h, **kw)
+    assert a.theta == b.theta and a.rho == pytest.approx(b.rho, abs=1e-12)
+    assert hough_lines_bounded(np.empty((0, 2)), None, **kw) is None
+    assert hough_lines_bounded(np.empty((0, 2)), None, points_h=np.empty((3, 0)), **kw) is None

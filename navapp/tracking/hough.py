@@ -139,10 +139,14 @@ def hough_lines_bounded(
     ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
     has them (the window's offset then rides in the one product).
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.shape[0] == 0:
+    if points_h is None:
+        pts = np.asarray(points, dtype=np.float64)
+        n_points = pts.shape[0]
+    else:
+        n_points = points_h.shape[1]  # the points are its first two rows
+    if n_points == 0:
         return None
-    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = np.ones(n_points) if weights is None else np.asarray(weights, dtype=np.float64)
     n_theta = 2 * math.ceil(dtheta / theta_step) + 1
     half_t = n_theta // 2
     # the angles as np.arange(-half_t, half_t + 1) * theta_step + theta0 computes them

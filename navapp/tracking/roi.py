@@ -187,12 +187,17 @@ class StraightBand:
             pose = self.shape.pose_plane(self.reference, float(self.s[0]))
         u0, v0, tu, tv = pose
         dy, ds, y0 = self.step_y, self.step_s, float(self.y[0])
+        # one flat list reshaped: numpy parses a nested list more slowly
         return np.array(
-            [
-                [-tv * dy / sc, tu * ds / sc, (u0 - y0 * tv) / sc],
-                [tu * dy / sr, tv * ds / sr, (v0 + y0 * tu) / sr],
-            ]
-        )
+            (
+                -tv * dy / sc,
+                tu * ds / sc,
+                (u0 - y0 * tv) / sc,
+                tu * dy / sr,
+                tv * ds / sr,
+                (v0 + y0 * tu) / sr,
+            )
+        ).reshape(2, 3)
 
     @_cached
     def map_cols(self) -> np.ndarray:
@@ -297,12 +302,18 @@ class StraightBand:
         ds, dy = self.step_s, self.step_y
         s0, y0 = float(self.s[0]), float(self.y[0])
         a = np.array(
-            [
-                [ds * c, -dy * sn, s0 * c - y0 * sn],
-                [ds * sn, dy * c, s0 * sn + y0 * c + self.shape.e],
-                [0.0, 0.0, 1.0],
-            ]
-        )
+            (
+                ds * c,
+                -dy * sn,
+                s0 * c - y0 * sn,
+                ds * sn,
+                dy * c,
+                s0 * sn + y0 * c + self.shape.e,
+                0.0,
+                0.0,
+                1.0,
+            )
+        ).reshape(3, 3)  # one flat list reshaped: numpy parses a nested list more slowly
         h = np.empty((3, len(cols)))
         h[0] = rows
         h[1] = cols

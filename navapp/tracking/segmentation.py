@@ -153,8 +153,13 @@ def valley_darkness(
     response = np.subtract(side, img, out=img if own and not with_sides else None)
     cv2.max(response, 0.0, dst=response)
     den = np.subtract(side, np.float32(lo), out=side)
-    cv2.max(den, float(np.float32(min_contrast * span)), dst=den)
-    cv2.divide(response, den, dst=response)
+    den_floor = float(np.float32(min_contrast * span))
+    cv2.max(den, den_floor, dst=den)
+    if den_floor > 0.0:
+        # a positive denominator everywhere: numpy's division (IEEE, as cv2's) costs less
+        np.divide(response, den, out=response)
+    else:
+        cv2.divide(response, den, dst=response)  # 0 where the denominator is 0
     if with_sides:
         return response, sides, img
     return response
@@ -187,6 +192,15 @@ class DarknessLevel:
     peak: float
     level: float
 
+    @classmethod
+    def _of(cls, background: float, noise: float, peak: float, level: float) -> DarknessLevel:
+        """``DarknessLevel(...)`` with the fields written straight into its ``__dict__``
+        (the frozen dataclass's ``__init__`` sets each by ``object.__setattr__``, once per
+        frame); the same value."""
+        out = object.__new__(cls)
+        out.__dict__.update(background=background, noise=noise, peak=peak, level=level)
+        return out
+
     @property
     def usable(self) -> bool:
         """False for a flat background (all black, all white): nothing can be segmented."""
@@ -216,4 +230,4 @@ def darkness_level(
     q1, med, q3, qq = percentile_list(x, (25.0, 50.0, 75.0, quantile))
     sigma = (q3 - q1) / 1.349
     level = max(med + noise_factor * sigma, qq)
-    return DarknessLevel(med, sigma, qq, level)
+    return DarknessLevel._of(med, sigma, qq, level)
