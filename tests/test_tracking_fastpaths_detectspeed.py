@@ -13,6 +13,7 @@ from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.hough import (
     _parabolic_offset,
+    _peak_refined_2d,
     _peak_refined_votes,
     hough_lines_bounded,
 )
@@ -137,6 +138,7 @@ def test_peak_from_the_vote_list_equals_argmax():
             acc.flat[int(rng.integers(acc.size))] = np.nan
         got = _peak_refined_votes(acc.ravel().tolist(), *shape)
         ref = _peak_reference(acc)
+        assert _peak_refined_2d(acc) == ref or any(math.isnan(v) for v in ref)
         assert len(got) == 3
         for a, b in zip(got, ref, strict=True):
             assert (math.isnan(a) and math.isnan(b)) or (
@@ -176,7 +178,7 @@ def _hough_reference(points, weights, rho0, theta0, drho, dtheta, rho_step, thet
 @pytest.mark.parametrize("seed", range(4))
 def test_line_hough_equals_the_reference(seed):
     rng = np.random.default_rng(seed)
-    for _ in range(50):
+    for trial in range(60):
         n = int(rng.integers(1, 400))
         s = rng.uniform(0, 60, n)
         phi = float(rng.normal(0, 0.05))
@@ -187,7 +189,7 @@ def test_line_hough_equals_the_reference(seed):
             rho0=float(rng.normal(0, 0.5)),
             theta0=math.pi / 2 + float(rng.normal(0, 0.02)),
             drho=float(rng.uniform(0.5, 6.0)),
-            dtheta=float(rng.uniform(0.005, 0.3)),
+            dtheta=float(rng.uniform(0.005, 0.3 if trial % 2 else 0.04)),  # large, small
             rho_step=float(rng.uniform(0.2, 0.8)),
             theta_step=float(rng.uniform(0.003, 0.03)),
         )

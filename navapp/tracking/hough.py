@@ -83,13 +83,29 @@ def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], 
 def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
     """:func:`_peak_refined` of a 2D accumulator (rows, columns) in scalars:
     the refined row and column of the maximum and its value."""
-    return _peak_refined_votes(acc.ravel().tolist(), *acc.shape)
+    n_r, n_c = acc.shape
+    flat_i = int(acc.argmax())
+    i, j = divmod(flat_i, n_c)
+    row = acc[i].tolist()
+    centre = row[j]
+    rf = (
+        i + _parabolic_offset(float(acc[i - 1, j]), centre, float(acc[i + 1, j]))
+        if 0 < i < n_r - 1
+        else float(i)
+    )
+    cf = j + _parabolic_offset(row[j - 1], centre, row[j + 1]) if 0 < j < n_c - 1 else float(j)
+    return rf, cf, float(centre)
+
+
+#: accumulators of at most this many bins are read as a Python list (:func:`_peak_refined_votes`);
+#: Python's per-element cost overtakes numpy's per-call cost from about this size on
+_PYTHON_PEAK_BELOW = 64
 
 
 def _peak_refined_votes(votes: list[float], n_r: int, n_c: int) -> tuple[float, float, float]:
-    """:func:`_peak_refined_2d` of the accumulator's values as a row-major list (a small
-    accumulator: Python's max and index instead of numpy calls on it). The first maximum,
-    as ``argmax``: ``max`` keeps the first of equal values and ``index`` finds the first
+    """:func:`_peak_refined_2d` of a small accumulator's values as a row-major list
+    (Python's max and index instead of numpy calls on it). The first maximum, as
+    ``argmax``: ``max`` keeps the first of equal values and ``index`` finds the first
     equal one; with a NaN (numpy's argmax returns the first NaN) numpy decides."""
     top = max(votes)
     if math.isnan(sum(votes)):
@@ -149,16 +165,16 @@ def hough_lines_bounded(
     w = np.ones(n_points) if weights is None else np.asarray(weights, dtype=np.float64)
     n_theta = 2 * math.ceil(dtheta / theta_step) + 1
     half_t = n_theta // 2
-    # the angles as np.arange(-half_t, half_t + 1) * theta_step + theta0 computes them
-    # (the same IEEE operations on Python floats)
-    thetas = [i * theta_step + theta0 for i in range(-half_t, half_t + 1)]
+    thetas = np.arange(-half_t, half_t + 1) * theta_step
+    thetas += theta0
     n_rho = 2 * math.ceil(drho / rho_step) + 1
     rho_min = rho0 - (n_rho // 2) * rho_step
     # rho bin of every point for every theta, (N, T): one matrix product
-    trig = np.array([thetas, thetas, [-rho_min / rho_step] * n_theta])
-    np.cos(trig[0], out=trig[0])
-    np.sin(trig[1], out=trig[1])
+    trig = np.empty((3, n_theta))
+    np.cos(thetas, out=trig[0])
+    np.sin(thetas, out=trig[1])
     trig[:2] *= 1.0 / rho_step
+    trig[2] = -rho_min / rho_step
     if points_h is not None:
         q = points_h.T @ trig  # (x, y, 1) . (cos, sin, -rho_min) / rho_step
     else:
@@ -172,12 +188,22 @@ def hough_lines_bounded(
     q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
     ri = q.astype(np.intp).ravel()
     full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
-    votes = full[n_theta:-n_theta].tolist()  # the (n_rho, n_theta) accumulator, row-major
-    if not any(votes) and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
+    acc = full[n_theta:-n_theta]  # the (n_rho, n_theta) accumulator, row-major
+    small = acc.size <= _PYTHON_PEAK_BELOW
+    if small:
+        votes = acc.tolist()
+        empty = not any(votes)  # acc.any() of the same values
+    else:
+        acc = acc.reshape(n_rho, n_theta)
+        empty = not acc.any()
+    if empty and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
         # no point inside the window (an all-zero accumulator can also come from
         # zero weights: only the rows tell)
         return None
-    r_f, t_f, v = _peak_refined_votes(votes, n_rho, n_theta)
+    if small:
+        r_f, t_f, v = _peak_refined_votes(votes, n_rho, n_theta)
+    else:
+        r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
 
