@@ -97,6 +97,36 @@ def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
     return rf, cf, float(centre)
 
 
+#: accumulators of at most this many bins are read as a Python list (:func:`_peak_refined_votes`);
+#: Python's per-element cost overtakes numpy's per-call cost from about this size on
+_PYTHON_PEAK_BELOW = 64
+
+
+def _peak_refined_votes(votes: list[float], n_r: int, n_c: int) -> tuple[float, float, float]:
+    """:func:`_peak_refined_2d` of a small accumulator's values as a row-major list
+    (Python's max and index instead of numpy calls on it). The first maximum, as
+    ``argmax``: ``max`` keeps the first of equal values and ``index`` finds the first
+    equal one; with a NaN (numpy's argmax returns the first NaN) numpy decides."""
+    top = max(votes)
+    if math.isnan(sum(votes)):
+        flat_i = int(np.argmax(votes))
+    else:
+        flat_i = votes.index(top)
+    i, j = divmod(flat_i, n_c)
+    centre = votes[flat_i]
+    rf = (
+        i + _parabolic_offset(votes[flat_i - n_c], centre, votes[flat_i + n_c])
+        if 0 < i < n_r - 1
+        else float(i)
+    )
+    cf = (
+        j + _parabolic_offset(votes[flat_i - 1], centre, votes[flat_i + 1])
+        if 0 < j < n_c - 1
+        else float(j)
+    )
+    return rf, cf, float(centre)
+
+
 @dataclass(frozen=True)
 class LinePeak:
     """Strongest line ``x cos(theta) + y sin(theta) = rho``: rho in point units, theta rad."""
@@ -125,10 +155,14 @@ def hough_lines_bounded(
     ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
     has them (the window's offset then rides in the one product).
     """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.shape[0] == 0:
+    if points_h is None:
+        pts = np.asarray(points, dtype=np.float64)
+        n_points = pts.shape[0]
+    else:
+        n_points = points_h.shape[1]  # the points are its first two rows
+    if n_points == 0:
         return None
-    w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = np.ones(n_points) if weights is None else np.asarray(weights, dtype=np.float64)
     n_theta = 2 * math.ceil(dtheta / theta_step) + 1
     half_t = n_theta // 2
     thetas = np.arange(-half_t, half_t + 1) * theta_step
@@ -154,12 +188,22 @@ def hough_lines_bounded(
     q += np.arange(n_theta, 2 * n_theta, dtype=np.float64)
     ri = q.astype(np.intp).ravel()
     full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
-    acc = full[n_theta:-n_theta].reshape(n_rho, n_theta)
-    if not acc.any() and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
+    acc = full[n_theta:-n_theta]  # the (n_rho, n_theta) accumulator, row-major
+    small = acc.size <= _PYTHON_PEAK_BELOW
+    if small:
+        votes = acc.tolist()
+        empty = not any(votes)  # acc.any() of the same values
+    else:
+        acc = acc.reshape(n_rho, n_theta)
+        empty = not acc.any()
+    if empty and not ((ri >= n_theta) & (ri < (n_rho + 1) * n_theta)).any():
         # no point inside the window (an all-zero accumulator can also come from
         # zero weights: only the rows tell)
         return None
-    r_f, t_f, v = _peak_refined_2d(acc)
+    if small:
+        r_f, t_f, v = _peak_refined_votes(votes, n_rho, n_theta)
+    else:
+        r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
 
 
