@@ -802,39 +802,17 @@ class NeedleTracker:
         ok = contrast > c.edge_min_contrast * max(span, 1e-12)
         if np.count_nonzero(ok) < 8:  # the mask's sum, without ndarray.sum's wrapper
             return None
-        prof, floor, rows_idx = prof[ok], floor[ok], rows_idx[ok]
-        left_lv, right_lv = left_lv[ok], right_lv[ok]
-        mid = len(rel) // 2
-        n = len(floor)
-        # both sides at once (left rows first): walk outward from the centre to the
-        # first sample at or above half-way between the floor and that side's level
-        left, right = prof[:, mid::-1], prof[:, mid:]
-        width_lr = max(left.shape[1], right.shape[1])
-        if left.shape[1] == right.shape[1]:
-            seg = np.concatenate((left, right), dtype=np.float64)  # one copy
-        else:
-            seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
-            seg[:n, : left.shape[1]] = left
-            seg[n:, : right.shape[1]] = right
-        level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
-        above = seg >= level[:, None]
-        first = above.argmax(axis=1)
-        r2 = np.arange(2 * n)
-        found = above[r2, first] & (first > 0)
-        j1 = np.maximum(first, 1)
-        a = seg[r2, j1 - 1]
-        b = seg[r2, j1]
-        frac = ((level - a) / np.maximum(b - a, 1e-12)).clip(0.0, 1.0)
-        pos = (j1 - 1 + frac) * step
-        cut = np.where(found, pos, np.nan)
-        cuts = (-cut[:n], cut[n:])
-        width = cuts[1] - cuts[0]
-        centre_off = 0.5 * (cuts[0] + cuts[1])
-        good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
-        if c.edge_width_tolerance > 0 and not self.curved and good.sum() >= 8:
+        # every row is cut (each row's cuts depend on that row alone) and the rows
+        # without the contrast are dropped with the others below: the same rows and
+        # values as cutting prof[ok] only, without gathering five arrays
+        width, centre_off = _edge_cuts(prof, floor, left_lv, right_lv, len(rel) // 2, step)
+        # a NaN cut makes the width NaN (not > 0.5): the finite test is implied
+        good = (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
+        good &= ok
+        if c.edge_width_tolerance > 0 and not self.curved and np.count_nonzero(good) >= 8:
             w_typ = percentile(width[good], 50.0)
             good &= np.abs(width - w_typ) <= c.edge_width_tolerance * w_typ
-        if good.sum() < 8:
+        if np.count_nonzero(good) < 8:
             return None
         cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
         local, local_h = _local_points(band, rows_idx[good], cols)
@@ -857,7 +835,8 @@ class NeedleTracker:
         r = np.abs(refit.lateral)
         sig = 1.4826 * percentile(r, 50.0)
         keep = r <= max(c.edge_outlier_sigmas * sig, 0.3)
-        if keep.all() or keep.sum() < 8:
+        n_keep = np.count_nonzero(keep)  # all kept, or too few: the refit stands
+        if n_keep == len(keep) or n_keep < 8:
             return refit
         kept_h = None if local_h is None else local_h[:, keep]
         again = fit_arc(
@@ -1609,6 +1588,61 @@ def _median_of_floats(values: list[float]) -> float:
     x1 = part[min(lo + 1, last)]
     d = x1 - x0
     return x1 - d * (1.0 - t) if t >= 0.5 else x0 + d * t
+
+
+def _edge_cuts(
+    prof: np.ndarray,
+    floor: np.ndarray,
+    left_lv: np.ndarray,
+    right_lv: np.ndarray,
+    mid: int,
+    step: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The void's width and centre offset (R,) mm in each row of the edge profile
+    ``prof`` (R, K) of :meth:`NeedleTracker._refine_on_edges` (columns ``step`` mm
+    apart, ``mid`` the centre's): from the centre column ``mid`` walk outward on each
+    side to the first sample at or above half-way between the row's ``floor`` and that
+    side's level ``left_lv``, ``right_lv`` (R,), interpolated linearly; NaN where a
+    side has no such sample.
+
+    Both sides at once (left rows first), the samples before and at each cut by flat
+    indices; the same floats as the per-side cuts (argmax's positive index is always a
+    found cut, right - left equals -left + right), tested against them.
+    """
+    n = len(floor)
+    left, right = prof[:, mid::-1], prof[:, mid:]
+    width_lr = max(left.shape[1], right.shape[1])
+    if left.shape[1] == right.shape[1]:
+        seg = np.concatenate((left, right), dtype=np.float64)  # one copy
+    else:
+        seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
+        seg[:n, : left.shape[1]] = left
+        seg[n:, : right.shape[1]] = right
+    level = 0.5 * (np.concatenate((floor, floor)) + np.concatenate((left_lv, right_lv)))
+    # the first sample at or above the level, or 0 when none is
+    first = (seg >= level[:, None]).argmax(axis=1)
+    found = first > 0
+    row_start = np.arange(0, 2 * n * width_lr, width_lr)
+    at = np.maximum(first, 1)  # j1, the sample at the cut
+    at += row_start
+    flat = seg.ravel()
+    b = flat[at]
+    at -= 1
+    a = flat[at]
+    frac = level - a
+    frac /= np.maximum(b - a, 1e-12)
+    # clip(0, 1) (NaN stays NaN) without the wrapper
+    np.maximum(frac, 0.0, out=frac)
+    np.minimum(frac, 1.0, out=frac)
+    at -= row_start  # j1 - 1
+    frac += at
+    frac *= step
+    cut = np.where(found, frac, np.nan)
+    # the right cut less the (negated) left one, and their mean
+    width = cut[n:] + cut[:n]
+    centre_off = cut[n:] - cut[:n]
+    centre_off *= 0.5
+    return width, centre_off
 
 
 def _band_rows(band: StraightBand, s_lo: float, s_hi: float, every: int = 1) -> np.ndarray:

@@ -1,0 +1,69 @@
+"""The realistic-sequence paths made faster in speed round 4 give exactly what the
+general ones give (seeded inputs, exact equality)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navapp.tracking import tracker as tracker_module
+
+
+def _edge_cuts_per_side(prof, floor, left_lv, right_lv, mid, step):
+    """The edge cuts of _refine_on_edges as written before round 4 (rows already kept)."""
+    n = len(floor)
+    left, right = prof[:, mid::-1], prof[:, mid:]
+    width_lr = max(left.shape[1], right.shape[1])
+    if left.shape[1] == right.shape[1]:
+        seg = np.concatenate((left, right), dtype=np.float64)
+    else:
+        seg = np.full((2 * n, width_lr), np.nan)
+        seg[:n, : left.shape[1]] = left
+        seg[n:, : right.shape[1]] = right
+    level = 0.5 * (np.concatenate([floor, floor]) + np.concatenate([left_lv, right_lv]))
+    above = seg >= level[:, None]
+    first = above.argmax(axis=1)
+    r2 = np.arange(2 * n)
+    found = above[r2, first] & (first > 0)
+    j1 = np.maximum(first, 1)
+    a = seg[r2, j1 - 1]
+    b = seg[r2, j1]
+    frac = ((level - a) / np.maximum(b - a, 1e-12)).clip(0.0, 1.0)
+    pos = (j1 - 1 + frac) * step
+    cut = np.where(found, pos, np.nan)
+    cuts = (-cut[:n], cut[n:])
+    width = cuts[1] - cuts[0]
+    centre_off = 0.5 * (cuts[0] + cuts[1])
+    good = np.isfinite(centre_off) & (width > 0.5) & (width < 2 * 5.0 - 1.0)
+    return width, centre_off, good
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("off_centre", [0, 3])
+def test_edge_cuts_equal_the_per_side_cuts_of_the_kept_rows(dtype, off_centre):
+    rng = np.random.default_rng(7 + off_centre)
+    step = 0.3125
+    for _ in range(300):
+        rows, cols = int(rng.integers(8, 60)), 33
+        x = (np.arange(cols) - cols // 2) * step - rng.normal(0.0, 0.6)
+        depth = rng.uniform(0.0, 1.0, (rows, 1))
+        half = rng.uniform(0.5, 3.0, (rows, 1))
+        prof = (1.0 - depth * np.exp(-((x / half) ** 2))).astype(dtype)
+        prof += rng.normal(0.0, rng.uniform(0.0, 0.2), prof.shape).astype(dtype)
+        if rng.random() < 0.2:  # flat rows: a side without a cut
+            prof[rng.random(rows) < 0.3] = dtype(0.5)
+        mid = cols // 2 - off_centre
+        floor = prof[:, mid - 2 : mid + 3].min(axis=1)
+        left_lv = np.median(prof[:, :5], axis=1)
+        right_lv = np.median(prof[:, -5:], axis=1)
+        ok = rng.random(rows) < 0.8
+        width, centre_off = tracker_module._edge_cuts(prof, floor, left_lv, right_lv, mid, step)
+        good = (width > 0.5) & (width < 2 * 5.0 - 1.0)
+        good &= ok
+        w_ref, c_ref, g_ref = _edge_cuts_per_side(
+            prof[ok], floor[ok], left_lv[ok], right_lv[ok], mid, step
+        )
+        np.testing.assert_array_equal(good[ok], g_ref)
+        assert not good[~ok].any()
+        assert width[good].tobytes() == w_ref[g_ref].tobytes()
+        assert centre_off[good].tobytes() == c_ref[g_ref].tobytes()
