@@ -57,7 +57,8 @@ def test_edge_cuts_equal_the_per_side_cuts_of_the_kept_rows(dtype, off_centre):
         left_lv = np.median(prof[:, :5], axis=1)
         right_lv = np.median(prof[:, -5:], axis=1)
         ok = rng.random(rows) < 0.8
-        width, centre_off = tracker_module._edge_cuts(prof, floor, left_lv, right_lv, mid, step)
+        side_lv = np.concatenate((left_lv, right_lv))
+        width, centre_off = tracker_module._edge_cuts(prof, floor, side_lv, mid, step)
         good = (width > 0.5) & (width < 2 * 5.0 - 1.0)
         good &= ok
         w_ref, c_ref, g_ref = _edge_cuts_per_side(
@@ -67,3 +68,22 @@ def test_edge_cuts_equal_the_per_side_cuts_of_the_kept_rows(dtype, off_centre):
         assert not good[~ok].any()
         assert width[good].tobytes() == w_ref[g_ref].tobytes()
         assert centre_off[good].tobytes() == c_ref[g_ref].tobytes()
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("n_side", [4, 5])
+def test_both_sides_median_equals_two_medians(dtype, n_side):
+    rng = np.random.default_rng(11 + n_side)
+    for _ in range(200):
+        prof = rng.normal(0.0, 1.0, (int(rng.integers(8, 60)), 33)).astype(dtype)
+        left, right = slice(0, n_side), slice(33 - n_side, 33)
+        stacked = tracker_module.median_rows(
+            np.concatenate((prof[:, left], prof[:, right])), finite=True, overwrite_input=True
+        )
+        two = np.concatenate(
+            (
+                tracker_module.median_rows(prof[:, left], finite=True),
+                tracker_module.median_rows(prof[:, right], finite=True),
+            )
+        )
+        assert stacked.tobytes() == two.tobytes()

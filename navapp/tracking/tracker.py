@@ -790,8 +790,23 @@ class NeedleTracker:
         if prof.shape[0] < 8:
             return None
         floor = _column_extreme(np.minimum, prof, centre.start, centre.stop)
-        left_lv = median_rows(prof[:, left_cols], finite=True)
-        right_lv = median_rows(prof[:, right_cols], finite=True)
+        n_rows = len(floor)
+        if left_cols.stop - left_cols.start == right_cols.stop - right_cols.start:
+            # both sides' levels by one median of the (2 R, n) stack, left rows first
+            # (each row's median alone: the same values as two calls)
+            side_lv = median_rows(
+                np.concatenate((prof[:, left_cols], prof[:, right_cols])),
+                finite=True,
+                overwrite_input=True,
+            )
+        else:
+            side_lv = np.concatenate(
+                (
+                    median_rows(prof[:, left_cols], finite=True),
+                    median_rows(prof[:, right_cols], finite=True),
+                )
+            )
+        left_lv, right_lv = side_lv[:n_rows], side_lv[n_rows:]
         contrast = np.minimum(left_lv, right_lv) - floor
         if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
             # the test below needs contrast > (a positive fraction of the span >= 0):
@@ -805,7 +820,7 @@ class NeedleTracker:
         # every row is cut (each row's cuts depend on that row alone) and the rows
         # without the contrast are dropped with the others below: the same rows and
         # values as cutting prof[ok] only, without gathering five arrays
-        width, centre_off = _edge_cuts(prof, floor, left_lv, right_lv, len(rel) // 2, step)
+        width, centre_off = _edge_cuts(prof, floor, side_lv, len(rel) // 2, step)
         # a NaN cut makes the width NaN (not > 0.5): the finite test is implied
         good = (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
         good &= ok
@@ -814,8 +829,9 @@ class NeedleTracker:
             good &= np.abs(width - w_typ) <= c.edge_width_tolerance * w_typ
         if np.count_nonzero(good) < 8:
             return None
-        cols = (y_fit[rows_idx[good]] + centre_off[good] - band.y[0]) / step
-        local, local_h = _local_points(band, rows_idx[good], cols)
+        rows_good = rows_idx[good]
+        cols = (y_fit[rows_good] + centre_off[good] - band.y[0]) / step
+        local, local_h = _local_points(band, rows_good, cols)
         weights = None  # one each (the line fit then skips multiplying by ones)
         refit = fit_arc(
             local,
@@ -1591,19 +1607,14 @@ def _median_of_floats(values: list[float]) -> float:
 
 
 def _edge_cuts(
-    prof: np.ndarray,
-    floor: np.ndarray,
-    left_lv: np.ndarray,
-    right_lv: np.ndarray,
-    mid: int,
-    step: float,
+    prof: np.ndarray, floor: np.ndarray, side_lv: np.ndarray, mid: int, step: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The void's width and centre offset (R,) mm in each row of the edge profile
     ``prof`` (R, K) of :meth:`NeedleTracker._refine_on_edges` (columns ``step`` mm
     apart, ``mid`` the centre's): from the centre column ``mid`` walk outward on each
     side to the first sample at or above half-way between the row's ``floor`` and that
-    side's level ``left_lv``, ``right_lv`` (R,), interpolated linearly; NaN where a
-    side has no such sample.
+    side's level (``side_lv`` (2 R,): the left rows' levels, then the right rows'),
+    interpolated linearly; NaN where a side has no such sample.
 
     Both sides at once (left rows first), the samples before and at each cut by flat
     indices; the same floats as the per-side cuts (argmax's positive index is always a
@@ -1618,7 +1629,10 @@ def _edge_cuts(
         seg = np.full((2 * n, width_lr), np.nan)  # NaN: never at or above a level
         seg[:n, : left.shape[1]] = left
         seg[n:, : right.shape[1]] = right
-    level = 0.5 * (np.concatenate((floor, floor)) + np.concatenate((left_lv, right_lv)))
+    # 0.5 (floor + level) of both sides: floor + side_lv as (2, R), by broadcasting
+    level = floor + side_lv.reshape(2, n)
+    level *= 0.5
+    level = level.reshape(2 * n)
     # the first sample at or above the level, or 0 when none is
     first = (seg >= level[:, None]).argmax(axis=1)
     found = first > 0
