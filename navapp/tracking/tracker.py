@@ -1234,7 +1234,10 @@ class NeedleTracker:
             and c.end_validate_mm > 0
             and abs(end.arc_mm - s_expected) > c.end_validate_mm
         ):
-            # a doubtful association (rare): let the needle's motion arbitrate
+            # a doubtful association: let the needle's motion arbitrate (not rare: on
+            # the realistic simulations, straight and curved, seeds 0-2, 20-37 % of the
+            # frames come here, nearly all with a frame to compare with; on the thesis
+            # ones none)
             ref = self._reference(s_kin, prior)
             if ref is not None:
                 # this frame's profile as read above (at least 8 finite samples)
