@@ -966,20 +966,33 @@ class NeedleTracker:
         pos /= band.step_y
         n_cols = values.shape[1]
         c0f = np.floor(pos)
-        ok = (c0f >= 0) & (c0f < n_cols - 1)
+        # every position between the first and the last column pair (a NaN fails the
+        # test): then no sample is masked and the clip below changes nothing, so the
+        # mask and the clip are skipped (the same values)
+        all_ok = bool(
+            c0f.size
+            and np.minimum.reduce(c0f, axis=None) >= 0
+            and np.maximum.reduce(c0f, axis=None) < n_cols - 1
+        )
+        if not all_ok:
+            ok = (c0f >= 0) & (c0f < n_cols - 1)
         f = pos
         f -= c0f  # the fraction, in the positions' buffer
-        # np.clip(c0f, 0, n_cols - 2) by two ufuncs in place (np.clip's Python wrapper
-        # costs more): the same integers once converted
-        np.maximum(c0f, 0.0, out=c0f)
-        np.minimum(c0f, n_cols - 2.0, out=c0f)
+        if not all_ok:
+            # np.clip(c0f, 0, n_cols - 2) by two ufuncs in place (np.clip's Python
+            # wrapper costs more): the same integers once converted
+            np.maximum(c0f, 0.0, out=c0f)
+            np.minimum(c0f, n_cols - 2.0, out=c0f)
         flat = c0f.astype(np.intp)
         flat += (r * n_cols)[:, None]
         vflat = values.reshape(-1)
         v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
         if not band.all_inside:
             inside = band.inside_frame.reshape(-1)
-            ok &= inside.take(flat) & inside.take(flat + 1)
+            in_frame = inside.take(flat) & inside.take(flat + 1)
+            ok = in_frame if all_ok else ok & in_frame
+        elif all_ok:
+            return v
         v[~ok] = np.nan
         return v
 
