@@ -799,14 +799,11 @@ class NeedleTracker:
                 finite=True,
                 overwrite_input=True,
             )
+            left_lv, right_lv = side_lv[:n_rows], side_lv[n_rows:]
         else:
-            side_lv = np.concatenate(
-                (
-                    median_rows(prof[:, left_cols], finite=True),
-                    median_rows(prof[:, right_cols], finite=True),
-                )
-            )
-        left_lv, right_lv = side_lv[:n_rows], side_lv[n_rows:]
+            side_lv = None  # stacked below, when the cuts need it
+            left_lv = median_rows(prof[:, left_cols], finite=True)
+            right_lv = median_rows(prof[:, right_cols], finite=True)
         contrast = np.minimum(left_lv, right_lv) - floor
         if c.edge_min_contrast > 0 and np.count_nonzero(contrast > 0.0) < 8:
             # the test below needs contrast > (a positive fraction of the span >= 0):
@@ -820,6 +817,8 @@ class NeedleTracker:
         # every row is cut (each row's cuts depend on that row alone) and the rows
         # without the contrast are dropped with the others below: the same rows and
         # values as cutting prof[ok] only, without gathering five arrays
+        if side_lv is None:
+            side_lv = np.concatenate((left_lv, right_lv))
         width, centre_off = _edge_cuts(prof, floor, side_lv, len(rel) // 2, step)
         # a NaN cut makes the width NaN (not > 0.5): the finite test is implied
         good = (width > 0.5) & (width < 2 * c.edge_search_mm - 1.0)
