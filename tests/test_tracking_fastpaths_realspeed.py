@@ -10,6 +10,8 @@ import pytest
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking import tracker as tracker_module
+from navapp.tracking.curve import ArcShape
+from navapp.tracking.hough import fit_arc
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 
 
@@ -151,3 +153,34 @@ def test_along_without_the_mask_equals_the_masked_read():
             assert got.tobytes() == want.tobytes()
             fast += bool(np.isfinite(got).all())
     assert fast > 0
+
+
+def test_arc_fit_with_unit_weights_equals_explicit_ones():
+    """fit_arc's unit-weight arc path (no ones array, the count as the weights' sum)
+    against the general weighted path given ones."""
+    rng = np.random.default_rng(13)
+    fitted = 0
+    for _ in range(300):
+        kappa = float(rng.uniform(-0.02, 0.02))
+        truth = ArcShape(float(rng.normal(0, 1)), float(rng.normal(0, 0.05)), kappa)
+        s = np.sort(rng.uniform(0.0, 60.0, int(rng.integers(10, 400))))
+        pts = truth.points_local(s) + rng.normal(0.0, rng.uniform(0.05, 0.6), (len(s), 2))
+        start = ArcShape(
+            truth.e + float(rng.normal(0, 0.3)),
+            truth.phi + float(rng.normal(0, 0.01)),
+            kappa + float(rng.normal(0, 0.002)),
+        )
+        kw = dict(
+            band_mm=float(rng.uniform(0.8, 3.0)), fit_kappa=True, iterations=int(rng.integers(1, 4))
+        )
+        got = fit_arc(pts, None, start, **kw)
+        want = fit_arc(pts, np.ones(len(pts)), start, **kw)
+        if want is None:
+            assert got is None
+            continue
+        fitted += 1
+        assert got.shape == want.shape
+        assert got.rms == want.rms and got.inlier_extent == want.inlier_extent
+        for name in ("covariance", "inliers", "s", "lateral"):
+            assert getattr(got, name).tobytes() == getattr(want, name).tobytes()
+    assert fitted > 200

@@ -444,8 +444,6 @@ def fit_arc(
             points_h,
             unit,
         )
-    if unit:
-        w_all = np.ones(len(q))
 
     def inliers(shape: ArcShape, band: float):
         s, lat = shape.coordinates_local(q)
@@ -461,8 +459,10 @@ def fit_arc(
         if int(np.count_nonzero(inl)) < 2 * n_par + 2:
             return None
         # d lateral / d (e, phi, kappa) ~ -(1, s, s^2 / 2) for small turning angles;
-        # outliers weigh zero (cheaper than gathering the inliers)
-        jtj, rhs = _normal_equations(s, lat, w_all * inl, n_par)
+        # outliers weigh zero (cheaper than gathering the inliers); unit weights: the
+        # mask as floats (ones times the mask, the same values)
+        w_it = inl.astype(np.float64) if unit else w_all * inl
+        jtj, rhs = _normal_equations(s, lat, w_it, n_par)
         delta = _solve_small(jtj, rhs)
         if delta is None:
             return None
@@ -477,19 +477,24 @@ def fit_arc(
         if abs(delta[0]) < 1e-4 and abs(delta[1]) < 1e-6:
             break
     s, lat, inl = inliers(shape, 0.5 * band_mm)
-    if int(np.count_nonzero(inl)) < 2 * n_par + 2:
+    n_inliers = int(np.count_nonzero(inl))
+    if n_inliers < 2 * n_par + 2:
         return None
-    si, yi, wi = s[inl], lat[inl], w_all[inl]
-    # np.add.reduce / np.maximum.reduce: ndarray.sum's and .max's values without their
-    # Python wrappers
-    wsum = float(np.add.reduce(wi))
+    si, yi = s[inl], lat[inl]
+    # unit weights: their sum is the count and a product by one changes nothing (the
+    # same floats without the ones); np.add.reduce / np.maximum.reduce: ndarray.sum's
+    # and .max's values without their Python wrappers
+    wi = None if unit else w_all[inl]
+    wsum = float(n_inliers) if unit else float(np.add.reduce(wi))
     if wsum <= 0:
         return None
-    rms = math.sqrt(float((wi * yi) @ yi) / wsum)
+    rms = math.sqrt(float((yi if unit else wi * yi) @ yi) / wsum)
     extent = float(np.maximum.reduce(si) - np.minimum.reduce(si))
     covered = max(extent, correlation_mm)
     n_independent = covered / correlation_mm
-    jtj, _ = _normal_equations(si, yi, wi * (n_independent / wsum), n_par)
+    scale = n_independent / wsum
+    w_cov = np.full(n_inliers, scale) if unit else wi * scale
+    jtj, _ = _normal_equations(si, yi, w_cov, n_par)
     cov = np.zeros((3, 3))
     inv = _solve_small(jtj, None)
     if inv is None:
