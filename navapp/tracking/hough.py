@@ -28,7 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from navapp.tracking.curve import ArcShape
-from navapp.tracking.smallmath import inverse_3x3, solve_3x3
+from navapp.tracking.smallmath import (
+    inverse_3x3,
+    inverse_3x3_floats,
+    solve_3x3,
+    solve_3x3_floats,
+)
 
 __all__ = [
     "ArcFit",
@@ -628,9 +633,9 @@ def _solve_small(a, b):
     inverse is an array.
     """
     if isinstance(a, list):
-        # 3x3 as nested lists of floats (see _normal_equations)
+        # 3x3 as nested lists of floats (see _normal_equations), read as they are
         try:
-            return inverse_3x3(a) if b is None else solve_3x3(a, b)
+            return inverse_3x3_floats(a) if b is None else solve_3x3_floats(a, b)
         except np.linalg.LinAlgError:
             return None
     if isinstance(a, tuple):

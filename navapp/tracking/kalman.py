@@ -83,6 +83,15 @@ class GatedUpdate:
     distance2: float
     gate: float
 
+    @classmethod
+    def _of(cls, accepted: bool, distance2: float, gate: float) -> GatedUpdate:
+        """``GatedUpdate(...)`` with the fields written straight into its ``__dict__``
+        (the frozen dataclass's ``__init__`` sets each by ``object.__setattr__``, once or
+        twice per frame); the same value."""
+        out = object.__new__(cls)
+        out.__dict__.update(accepted=accepted, distance2=distance2, gate=gate)
+        return out
+
 
 class KalmanFilter:
     """A random-walk Kalman filter with Mahalanobis gating.
@@ -143,22 +152,22 @@ class KalmanFilter:
         y = z - H @ x
         if S.shape == (1, 1):
             if not S[0, 0] > 0.0:
-                return GatedUpdate(False, float("inf"), g)
+                return GatedUpdate._of(False, float("inf"), g)
             s_inv = 1.0 / S
         else:
             try:
                 s_inv = np.linalg.inv(S)
             except np.linalg.LinAlgError:
-                return GatedUpdate(False, float("inf"), g)
+                return GatedUpdate._of(False, float("inf"), g)
         d2 = float(y @ s_inv @ y)
         if not np.isfinite(d2) or d2 > g:
-            return GatedUpdate(False, d2, g)
+            return GatedUpdate._of(False, d2, g)
         K = pht @ s_inv
         ikh = np.eye(len(x)) - K @ H
         P_new = ikh @ P @ ikh.T + K @ R @ K.T
         self._x = x + K @ y
         self._P = 0.5 * (P_new + P_new.T)
-        return GatedUpdate(True, d2, g)
+        return GatedUpdate._of(True, d2, g)
 
     def gated_update_leading(self, z, R, gate: float) -> GatedUpdate:
         """:meth:`gated_update` of the leading ``m = len(z)`` state components (``H =
@@ -177,24 +186,24 @@ class KalmanFilter:
             a, b, c, d = p00 + r00, p01 + r01, p10 + r10, p11 + r11
             det = a * d - b * c
             if not (math.isfinite(det) and det > 0.0):
-                return GatedUpdate(False, float("inf"), gate)
+                return GatedUpdate._of(False, float("inf"), gate)
             s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
         else:
             S = P[:m, :m] + R
             try:
                 s_inv = inverse_3x3(S) if m == 3 else np.linalg.inv(S)
             except np.linalg.LinAlgError:
-                return GatedUpdate(False, float("inf"), gate)
+                return GatedUpdate._of(False, float("inf"), gate)
         d2 = float(y @ s_inv @ y)
         if not math.isfinite(d2) or d2 > gate:
-            return GatedUpdate(False, d2, gate)
+            return GatedUpdate._of(False, d2, gate)
         K = pht @ s_inv
         ikh = self._eye.copy() if len(self._eye) == len(x) else np.eye(len(x))
         ikh[:, :m] -= K
         P_new = ikh @ P @ ikh.T + K @ R @ K.T
         self._x = x + K @ y
         self._P = 0.5 * (P_new + P_new.T)
-        return GatedUpdate(True, d2, gate)
+        return GatedUpdate._of(True, d2, gate)
 
     def gated_update_component(self, index: int, z: float, r: float, gate: float) -> GatedUpdate:
         """:meth:`gated_update` of one state component ``index`` measured as ``z`` with
@@ -205,11 +214,11 @@ class KalmanFilter:
         p_col = P[:, index]
         s = float(p_col[index]) + float(r)
         if not s > 0.0:
-            return GatedUpdate(False, float("inf"), gate)
+            return GatedUpdate._of(False, float("inf"), gate)
         y = float(z) - float(x[index])
         d2 = y * y / s
         if not math.isfinite(d2) or d2 > gate:
-            return GatedUpdate(False, d2, gate)
+            return GatedUpdate._of(False, d2, gate)
         K = p_col / s
         # (I - K e^T) P (I - K e^T)^T + r K K^T
         k_col = K[:, None]
@@ -217,7 +226,7 @@ class KalmanFilter:
         P_new = A - A[:, index, None] * K + float(r) * (k_col * K)
         self._x = x + K * y
         self._P = 0.5 * (P_new + P_new.T)
-        return GatedUpdate(True, d2, gate)
+        return GatedUpdate._of(True, d2, gate)
 
     def reset(self, x, P) -> None:
         """Replace state and covariance (re-initialisation, plane change)."""

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-__all__ = ["inverse_3x3", "solve_3x3"]
+__all__ = ["inverse_3x3", "inverse_3x3_floats", "solve_3x3", "solve_3x3_floats"]
 
 
 def _inverse_rows(rows) -> list[list[float]] | None:
@@ -73,3 +73,28 @@ def solve_3x3(a, b) -> tuple[float, float, float]:
         inv = np.linalg.inv(np.asarray(rows, dtype=np.float64)).tolist()
     b0, b1, b2 = (float(v) for v in b)
     return tuple(row[0] * b0 + row[1] * b1 + row[2] * b2 for row in inv)
+
+
+def inverse_3x3_floats(rows: list) -> np.ndarray:
+    """:func:`inverse_3x3` of ``rows``, nested lists of Python floats (e.g. normal
+    equations built in floats), read as they are: the same inverse without the
+    element-by-element ``float()`` copy that an arbitrary nested sequence needs."""
+    inv = _inverse_rows(rows)
+    if inv is None:
+        return np.linalg.inv(np.asarray(rows, dtype=np.float64))
+    return np.array(inv)
+
+
+def solve_3x3_floats(rows: list, b) -> tuple[float, float, float]:
+    """:func:`solve_3x3` of ``rows`` (nested lists) and ``b`` (3 values), all Python
+    floats, read as they are (no ``float()`` copies): the same three floats."""
+    inv = _inverse_rows(rows)
+    if inv is None:
+        inv = np.linalg.inv(np.asarray(rows, dtype=np.float64)).tolist()
+    b0, b1, b2 = b
+    r0, r1, r2 = inv
+    return (
+        r0[0] * b0 + r0[1] * b1 + r0[2] * b2,
+        r1[0] * b0 + r1[1] * b1 + r1[2] * b2,
+        r2[0] * b0 + r2[1] * b1 + r2[2] * b2,
+    )

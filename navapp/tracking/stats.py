@@ -9,6 +9,8 @@ float rounding; the tests compare them).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 __all__ = [
@@ -62,34 +64,51 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     return np.array(percentile_list(values, qs))
 
 
+@lru_cache(maxsize=64)
+def _rank_plan(n: int, qs: tuple) -> tuple[tuple[int, int, float, float], ...]:
+    """For each ``q`` of ``qs``, the ranks and fraction :func:`percentile_list` reads
+    among ``n`` sorted values: ``(lo, hi, t, 1 - t)``, computed as it computes them
+    (``pos = q (n - 1) / 100``, ``lo = min(int(pos), n - 1)``, ``hi = min(lo + 1, n - 1)``,
+    ``t = pos - lo``), once per size and ``qs`` instead of once per call."""
+    last = n - 1
+    plan = []
+    for q in qs:
+        pos = float(q) * last / 100.0
+        lo = min(int(pos), last)
+        t = pos - lo
+        plan.append((lo, min(lo + 1, last), t, 1.0 - t))
+    return tuple(plan)
+
+
 def percentile_list(values: np.ndarray, qs) -> list[float]:
     """:func:`percentiles` as a list of floats (no array around them)."""
     a = np.asarray(values).ravel()
     n = a.size
     if n == 0:
         raise ValueError("percentiles of an empty array")
-    last = n - 1
+    if a.dtype.char not in "fd":
+        # float() of each order statistic, as before (item() gives ints, long doubles)
+        a = a.astype(np.float64)
+    plan = _rank_plan(n, qs if type(qs) is tuple else tuple(qs))
     if n <= _PYTHON_SORT_BELOW:
         # a Python sort beats numpy's call overhead on a dozen values
-        part = sorted(a.tolist())
+        read = sorted(a.tolist()).__getitem__
     elif n <= _SORT_PERCENTILES_BELOW:
-        part = _sorted_copy(a, values)
+        read = _sorted_copy(a, values).item  # a Python float, as float(part[i])
     else:
-        kth = set()
-        for q in qs:
-            lo = min(int(float(q) * last / 100.0), last)
-            kth.update((lo, min(lo + 1, last)))
-        part = np.partition(a, sorted(kth))
+        kth = sorted({i for lo, hi, _, _ in plan for i in (lo, hi)})
+        read = np.partition(a, kth).item
     out = []
-    for q in qs:
-        pos = float(q) * last / 100.0
-        lo = min(int(pos), last)
-        t = pos - lo
-        x0 = float(part[lo])
+    for lo, hi, t, w in plan:
+        x0 = read(lo)
         if t == 0.0:
             out.append(x0)
-            continue
-        out.append(_lerp(x0, float(part[min(lo + 1, last)]), t))
+        elif t >= 0.5:
+            # _lerp's two branches, inline (the same operations)
+            x1 = read(hi)
+            out.append(x1 - (x1 - x0) * w)
+        else:
+            out.append(x0 + (read(hi) - x0) * t)
     return out
 
 

@@ -331,6 +331,40 @@ class Detection:
     lateral: np.ndarray
     pixels: np.ndarray | None = None
 
+    @classmethod
+    def _of(
+        cls,
+        shape,
+        covariance,
+        coverage,
+        snr,
+        rms_mm,
+        band,
+        strip,
+        level,
+        strip_range,
+        lateral,
+        pixels,
+    ) -> Detection:
+        """``Detection(...)`` with the fields written straight into its ``__dict__`` (the
+        frozen dataclass's ``__init__`` sets its eleven fields by one ``object.__setattr__``
+        each, once per frame); the same detection."""
+        out = object.__new__(cls)
+        out.__dict__.update(
+            shape=shape,
+            covariance=covariance,
+            coverage=coverage,
+            snr=snr,
+            rms_mm=rms_mm,
+            band=band,
+            strip=strip,
+            level=level,
+            strip_range=strip_range,
+            lateral=lateral,
+            pixels=pixels,
+        )
+        return out
+
 
 def _geometry_key(g: PlaneGeometry) -> tuple:
     """An exact, cheap identity of a frame's pixel grid in space."""
@@ -1051,7 +1085,7 @@ class NeedleTracker:
         if fit.inlier_extent < c.min_length_mm:
             return None
         cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
-        return Detection(
+        return Detection._of(
             fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit, pixels
         )
 
