@@ -7,14 +7,17 @@ import dataclasses
 import numpy as np
 import pytest
 
+from navapp.geometry import PlaneGeometry
+from navapp.tracking.curve import ArcShape, Reference
 from navapp.tracking.kalman import GatedUpdate
+from navapp.tracking.roi import straighten_band
 from navapp.tracking.smallmath import (
     inverse_3x3,
     inverse_3x3_floats,
     solve_3x3,
     solve_3x3_floats,
 )
-from navapp.tracking.stats import percentile_list
+from navapp.tracking.stats import percentile_columns, percentile_list
 from navapp.tracking.tracker import Detection
 
 
@@ -79,3 +82,42 @@ def test_gated_update_and_detection_by_fields_equal_their_dataclass_constructors
     assert all(
         getattr(fast, f.name) is getattr(general, f.name) for f in dataclasses.fields(Detection)
     )
+
+
+@pytest.mark.parametrize("curved", [False, True])
+def test_band_spacings_kept_with_the_grids_equal_the_grids_differences(curved):
+    rng = np.random.default_rng(5)
+    g = PlaneGeometry(np.zeros(3), [1, 0, 0], [0, 1, 0], (0.5, 0.5), 400, 400)
+    ref = Reference(np.array([20.0, 30.0]), np.array([0.8, 0.6]))
+    shape = ArcShape(0.3, 0.05, 0.004 if curved else 0.0)
+    long_bands = 0
+    for _ in range(40):
+        step = float(rng.choice([0.3, 0.5, 0.7031, 1.1]))
+        step_s = float(rng.uniform(0.2, 1.5))
+        end = float(rng.uniform(5.0, 3000.0 * step_s if rng.random() < 0.3 else 120.0))
+        width = float(rng.uniform(1.0, 6.0))
+        band = straighten_band(
+            g, ref, shape, -2.0, end, lambda s, w=width: np.full(len(s), w), 3.0, step, step_s
+        )
+        if band is None:
+            continue
+        assert band.step_s == float(band.s[1] - band.s[0])
+        assert band.step_y == float(band.y[1] - band.y[0])
+        long_bands += len(band.s) > 2048  # beyond the kept row grid: its own arange
+    assert long_bands > 0
+
+
+def test_percentile_columns_reading_float64_rows_in_place_equals_their_copies():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 5, 26, 70, 300):
+        for dtype in (np.float64, np.float32):
+            for q in (0.0, 25.0, 50.0, 62.5, 90.0, 100.0):
+                values = rng.normal(size=(9, n)).astype(dtype).T  # (n, 9), as the tracker's
+                pos = q * (n - 1) / 100.0
+                lo = int(np.floor(pos))
+                part = np.sort(values, axis=0)
+                x0 = part[lo].astype(np.float64)
+                x1 = part[min(lo + 1, n - 1)].astype(np.float64)
+                t = pos - lo
+                want = x1 - (x1 - x0) * (1.0 - t) if t >= 0.5 else x0 + (x1 - x0) * t
+                np.testing.assert_array_equal(percentile_columns(values, q), want)

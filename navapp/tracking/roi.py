@@ -500,6 +500,9 @@ def straighten_band(
             and ends_r.max() <= last_r
         )
     band = StraightBand._of(geometry, reference, shape, s, y, widths, all_inside)
+    # the spacings step_s and step_y would compute, kept per grid (the same floats)
+    band.__dict__["step_s"] = _row_spacing(s, s_start_mm, ds)
+    band.__dict__["step_y"] = _column_spacing(n_half, step_mm)
     if pose_first is not None:
         band.__dict__["_pose_first"] = pose_first  # the same call's result, kept
     if shape.kappa != 0.0:
@@ -534,6 +537,28 @@ def _row_grid(start: float, stop: float, step: float) -> np.ndarray:
     if not 0 < n <= len(grid):
         return np.arange(start, stop, step)
     return grid[:n]
+
+
+def _row_spacing(s: np.ndarray, start: float, step: float) -> float:
+    """``float(s[1] - s[0])`` of ``s = _row_grid(start, ..., step)`` (two values or more),
+    from the kept grid it is a prefix of when it is one (every prefix has its spacing)."""
+    if len(s) <= _ROW_GRID_ROWS:
+        return _long_row_spacing(start, step)
+    return float(s[1] - s[0])
+
+
+@lru_cache(maxsize=16)
+def _long_row_spacing(start: float, step: float) -> float:
+    """``float(grid[1] - grid[0])`` of ``_long_row_grid(start, step)``."""
+    grid = _long_row_grid(start, step)
+    return float(grid[1] - grid[0])
+
+
+@lru_cache(maxsize=64)
+def _column_spacing(n_half: int, step: float) -> float:
+    """``float(y[1] - y[0])`` of ``_column_grid(n_half, step)``, kept with it."""
+    y = _column_grid(n_half, step)
+    return float(y[1] - y[0])
 
 
 @lru_cache(maxsize=64)

@@ -9,6 +9,7 @@ float rounding; the tests compare them).
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -162,7 +163,7 @@ def percentile_columns(
     a = np.asarray(values)
     n = a.shape[0]
     pos = float(q) * (n - 1) / 100.0
-    lo = int(np.floor(pos))
+    lo = math.floor(pos)  # np.floor's value, as an int, without a numpy call
     hi = min(lo + 1, n - 1)
     part = a if overwrite_input else a.copy()
     if n <= _SORT_COLUMNS_BELOW:
@@ -170,8 +171,12 @@ def percentile_columns(
         part.sort(axis=0)
     else:
         part.partition(sorted({lo, hi}), axis=0)
-    # the interpolation's branch is chosen once for all columns
-    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), pos - lo)
+    x0, x1 = part[lo], part[hi]
+    if part.dtype != np.float64:
+        x0, x1 = x0.astype(np.float64), x1.astype(np.float64)
+    # the interpolation's branch is chosen once for all columns (its results are new
+    # arrays: float64 rows are read in place, not copied first)
+    return _lerp(x0, x1, pos - lo)
 
 
 def median_sorted(values: np.ndarray) -> float:
