@@ -25,6 +25,9 @@ __all__ = [
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
+#: median_rows of float rows of at most this many columns (copied) sorts them by numpy's
+#: stable sort (same result; measured faster for 3..8 columns, float32 and float64)
+_STABLE_SORT_BELOW = 8
 #: percentile_columns of at most this many rows sorts the columns (same result)
 _SORT_COLUMNS_BELOW = 256
 #: percentiles of at most this many values sort a Python list (faster than numpy's
@@ -126,22 +129,28 @@ def median_rows(
     r, k = a.shape
     if k == 0:
         return np.full(r, np.nan)
-    mid = k // 2
     part = a if overwrite_input else a.copy()
     sorted_rows = k <= _SORT_BELOW
-    if sorted_rows:
-        # a full sort of a few columns beats np.partition's selection set-up
-        part.sort(axis=1)
+    if k <= _STABLE_SORT_BELOW and not overwrite_input and a.dtype.kind == "f":
+        # numpy's stable sort (an insertion sort for a handful of values) costs half
+        # its default sort (SIMD, set up once per row) on rows this short. Both sort
+        # correctly (NaN last), so the rows' order statistics are the same values; only
+        # the sign of a zero may depend on the order of equal values: a zero median
+        # (rare) is computed again from the rows sorted by the default sort
+        part.sort(axis=1, kind="stable")
+        out = _middle(part, k)
+        if np.count_nonzero(out) != r:
+            part = a.copy()
+            part.sort(axis=1)
+            out = _middle(part, k)
     else:
-        part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
-    if k % 2:
-        out = part[:, mid].astype(np.float64)
-    elif a.dtype == np.float64:
-        # 0.5 * (x + y) without the float64 copy of x (the same products)
-        out = part[:, mid - 1] + part[:, mid]
-        out *= 0.5
-    else:
-        out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
+        if sorted_rows:
+            # a full sort of a few columns beats np.partition's selection set-up
+            part.sort(axis=1)
+        else:
+            mid = k // 2
+            part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
+        out = _middle(part, k)
     if a.dtype.kind == "f" and not finite:
         # a sorted row holds its NaN last (numpy sorts NaN to the end): one column read
         # instead of a reduction along the short axis (one short loop per row)
@@ -149,6 +158,20 @@ def median_rows(
         if bad.any():
             out[bad] = np.nan
     return out
+
+
+def _middle(part: np.ndarray, k: int) -> np.ndarray:
+    """The median (R,) float64 of the rows of ``part`` (R, k), whose middle one or two
+    columns hold each row's middle order statistics (sorted or partitioned rows)."""
+    mid = k // 2
+    if k % 2:
+        return part[:, mid].astype(np.float64)
+    if part.dtype == np.float64:
+        # 0.5 * (x + y) without the float64 copy of x (the same products)
+        out = part[:, mid - 1] + part[:, mid]
+        out *= 0.5
+        return out
+    return 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
 
 
 def percentile_columns(
