@@ -17,13 +17,12 @@ from navapp.tracking.smallmath import (
     solve_3x3,
     solve_3x3_floats,
 )
-from navapp.tracking.stats import median_rows, percentile_columns, percentile_list
+from navapp.tracking.stats import percentile_columns, percentile_list
 from navapp.tracking.tracker import Detection
 
 
 def _percentile_list_per_call(values, qs) -> list[float]:
-    """percentile_list as it was: the ranks computed on every call, numpy scalars read
-    through float() and ``stats._lerp``'s interpolation."""
+    """percentile_list as it was: ``stats._lerp``'s interpolation by a call."""
     a = np.asarray(values).ravel()
     last = a.size - 1
     part = sorted(a.tolist()) if a.size <= 16 else np.sort(a)
@@ -43,7 +42,7 @@ def _percentile_list_per_call(values, qs) -> list[float]:
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int64, np.float16])
-def test_percentile_list_by_rank_plan_equals_the_per_call_ranks(dtype):
+def test_percentile_list_with_the_interpolation_in_line_equals_lerp(dtype):
     rng = np.random.default_rng(7)
     qs_all = [(1.0, 99.0), (25.0, 50.0, 75.0, 95.0), [50.0], (0.0, 100.0, 33.3, 66.7)]
     for n in (1, 2, 3, 15, 16, 17, 100, 601, 1103, 4000):
@@ -121,40 +120,3 @@ def test_percentile_columns_reading_float64_rows_in_place_equals_their_copies():
                 t = pos - lo
                 want = x1 - (x1 - x0) * (1.0 - t) if t >= 0.5 else x0 + (x1 - x0) * t
                 np.testing.assert_array_equal(percentile_columns(values, q), want)
-
-
-def _median_rows_default_sort(values, finite=False):
-    """median_rows with numpy's default sort of every row (as before the stable sort)."""
-    a = np.asarray(values)
-    k = a.shape[1]
-    part = np.sort(a, axis=1)
-    mid = k // 2
-    if k % 2:
-        out = part[:, mid].astype(np.float64)
-    elif a.dtype == np.float64:
-        out = part[:, mid - 1] + part[:, mid]
-        out *= 0.5
-    else:
-        out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
-    if not finite:
-        out[np.isnan(part[:, -1])] = np.nan
-    return out
-
-
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_median_rows_by_stable_sort_equals_the_default_sort_bit_for_bit(dtype):
-    rng = np.random.default_rng(9)
-    for k in range(1, 11):
-        for rows in (1, 8, 53, 400):
-            # coarse values: ties, zeros of both signs, sometimes NaN
-            values = rng.integers(-3, 4, size=(rows, k + 3)).astype(dtype) * dtype(0.5)
-            values[rng.random(values.shape) < 0.2] = -0.0
-            finite = rng.random() < 0.5
-            if not finite:
-                values[rng.random(values.shape) < 0.02] = np.nan
-            view = values[:, 1 : k + 1]  # a strided view, as the refine step's
-            got = median_rows(view, finite=finite)
-            want = _median_rows_default_sort(view, finite=finite)
-            np.testing.assert_array_equal(got, want)
-            np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
-            np.testing.assert_array_equal(view, values[:, 1 : k + 1])  # untouched

@@ -10,7 +10,6 @@ float rounding; the tests compare them).
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import numpy as np
 
@@ -25,9 +24,6 @@ __all__ = [
 
 #: rows of at most this many columns are sorted instead of partitioned (same result)
 _SORT_BELOW = 16
-#: median_rows of float rows of at most this many columns (copied) sorts them by numpy's
-#: stable sort (same result; measured faster for 3..8 columns, float32 and float64)
-_STABLE_SORT_BELOW = 8
 #: percentile_columns of at most this many rows sorts the columns (same result)
 _SORT_COLUMNS_BELOW = 256
 #: percentiles of at most this many values sort a Python list (faster than numpy's
@@ -68,51 +64,38 @@ def percentiles(values: np.ndarray, qs) -> np.ndarray:
     return np.array(percentile_list(values, qs))
 
 
-@lru_cache(maxsize=64)
-def _rank_plan(n: int, qs: tuple) -> tuple[tuple[int, int, float, float], ...]:
-    """For each ``q`` of ``qs``, the ranks and fraction :func:`percentile_list` reads
-    among ``n`` sorted values: ``(lo, hi, t, 1 - t)``, computed as it computes them
-    (``pos = q (n - 1) / 100``, ``lo = min(int(pos), n - 1)``, ``hi = min(lo + 1, n - 1)``,
-    ``t = pos - lo``), once per size and ``qs`` instead of once per call."""
-    last = n - 1
-    plan = []
-    for q in qs:
-        pos = float(q) * last / 100.0
-        lo = min(int(pos), last)
-        t = pos - lo
-        plan.append((lo, min(lo + 1, last), t, 1.0 - t))
-    return tuple(plan)
-
-
 def percentile_list(values: np.ndarray, qs) -> list[float]:
     """:func:`percentiles` as a list of floats (no array around them)."""
     a = np.asarray(values).ravel()
     n = a.size
     if n == 0:
         raise ValueError("percentiles of an empty array")
-    if a.dtype.char not in "fd":
-        # float() of each order statistic, as before (item() gives ints, long doubles)
-        a = a.astype(np.float64)
-    plan = _rank_plan(n, qs if type(qs) is tuple else tuple(qs))
+    last = n - 1
     if n <= _PYTHON_SORT_BELOW:
         # a Python sort beats numpy's call overhead on a dozen values
-        read = sorted(a.tolist()).__getitem__
+        part = sorted(a.tolist())
     elif n <= _SORT_PERCENTILES_BELOW:
-        read = _sorted_copy(a, values).item  # a Python float, as float(part[i])
+        part = _sorted_copy(a, values)
     else:
-        kth = sorted({i for lo, hi, _, _ in plan for i in (lo, hi)})
-        read = np.partition(a, kth).item
+        kth = set()
+        for q in qs:
+            lo = min(int(float(q) * last / 100.0), last)
+            kth.update((lo, min(lo + 1, last)))
+        part = np.partition(a, sorted(kth))
     out = []
-    for lo, hi, t, w in plan:
-        x0 = read(lo)
+    for q in qs:
+        pos = float(q) * last / 100.0
+        lo = min(int(pos), last)
+        t = pos - lo
+        x0 = float(part[lo])
         if t == 0.0:
             out.append(x0)
         elif t >= 0.5:
-            # _lerp's two branches, inline (the same operations)
-            x1 = read(hi)
-            out.append(x1 - (x1 - x0) * w)
+            # _lerp's two branches in line (the same operations, no call)
+            x1 = float(part[min(lo + 1, last)])
+            out.append(x1 - (x1 - x0) * (1.0 - t))
         else:
-            out.append(x0 + (read(hi) - x0) * t)
+            out.append(x0 + (float(part[min(lo + 1, last)]) - x0) * t)
     return out
 
 
@@ -129,28 +112,22 @@ def median_rows(
     r, k = a.shape
     if k == 0:
         return np.full(r, np.nan)
+    mid = k // 2
     part = a if overwrite_input else a.copy()
     sorted_rows = k <= _SORT_BELOW
-    if k <= _STABLE_SORT_BELOW and not overwrite_input and a.dtype.kind == "f":
-        # numpy's stable sort (an insertion sort for a handful of values) costs half
-        # its default sort (SIMD, set up once per row) on rows this short. Both sort
-        # correctly (NaN last), so the rows' order statistics are the same values; only
-        # the sign of a zero may depend on the order of equal values: a zero median
-        # (rare) is computed again from the rows sorted by the default sort
-        part.sort(axis=1, kind="stable")
-        out = _middle(part, k)
-        if np.count_nonzero(out) != r:
-            part = a.copy()
-            part.sort(axis=1)
-            out = _middle(part, k)
+    if sorted_rows:
+        # a full sort of a few columns beats np.partition's selection set-up
+        part.sort(axis=1)
     else:
-        if sorted_rows:
-            # a full sort of a few columns beats np.partition's selection set-up
-            part.sort(axis=1)
-        else:
-            mid = k // 2
-            part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
-        out = _middle(part, k)
+        part.partition([mid - 1, mid] if k % 2 == 0 else [mid], axis=1)
+    if k % 2:
+        out = part[:, mid].astype(np.float64)
+    elif a.dtype == np.float64:
+        # 0.5 * (x + y) without the float64 copy of x (the same products)
+        out = part[:, mid - 1] + part[:, mid]
+        out *= 0.5
+    else:
+        out = 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
     if a.dtype.kind == "f" and not finite:
         # a sorted row holds its NaN last (numpy sorts NaN to the end): one column read
         # instead of a reduction along the short axis (one short loop per row)
@@ -158,20 +135,6 @@ def median_rows(
         if bad.any():
             out[bad] = np.nan
     return out
-
-
-def _middle(part: np.ndarray, k: int) -> np.ndarray:
-    """The median (R,) float64 of the rows of ``part`` (R, k), whose middle one or two
-    columns hold each row's middle order statistics (sorted or partitioned rows)."""
-    mid = k // 2
-    if k % 2:
-        return part[:, mid].astype(np.float64)
-    if part.dtype == np.float64:
-        # 0.5 * (x + y) without the float64 copy of x (the same products)
-        out = part[:, mid - 1] + part[:, mid]
-        out *= 0.5
-        return out
-    return 0.5 * (part[:, mid - 1].astype(np.float64) + part[:, mid])
 
 
 def percentile_columns(
