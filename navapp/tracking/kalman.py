@@ -187,7 +187,9 @@ class KalmanFilter:
             det = a * d - b * c
             if not (math.isfinite(det) and det > 0.0):
                 return GatedUpdate._of(False, float("inf"), gate)
-            s_inv = np.array([[d / det, -b / det], [-c / det, a / det]])
+            # one flat tuple reshaped (numpy parses a nested list more slowly): the same
+            # C-ordered (2, 2) array
+            s_inv = np.array((d / det, -b / det, -c / det, a / det)).reshape(2, 2)
         else:
             S = P[:m, :m] + R
             try:
