@@ -9,6 +9,8 @@ float rounding; the tests compare them).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -88,8 +90,12 @@ def percentile_list(values: np.ndarray, qs) -> list[float]:
         x0 = float(part[lo])
         if t == 0.0:
             out.append(x0)
-            continue
-        out.append(_lerp(x0, float(part[min(lo + 1, last)]), t))
+        elif t >= 0.5:
+            # _lerp's two branches in line (the same operations, no call)
+            x1 = float(part[min(lo + 1, last)])
+            out.append(x1 - (x1 - x0) * (1.0 - t))
+        else:
+            out.append(x0 + (float(part[min(lo + 1, last)]) - x0) * t)
     return out
 
 
@@ -143,7 +149,7 @@ def percentile_columns(
     a = np.asarray(values)
     n = a.shape[0]
     pos = float(q) * (n - 1) / 100.0
-    lo = int(np.floor(pos))
+    lo = math.floor(pos)  # np.floor's value, as an int, without a numpy call
     hi = min(lo + 1, n - 1)
     part = a if overwrite_input else a.copy()
     if n <= _SORT_COLUMNS_BELOW:
@@ -151,8 +157,12 @@ def percentile_columns(
         part.sort(axis=0)
     else:
         part.partition(sorted({lo, hi}), axis=0)
-    # the interpolation's branch is chosen once for all columns
-    return _lerp(part[lo].astype(np.float64), part[hi].astype(np.float64), pos - lo)
+    x0, x1 = part[lo], part[hi]
+    if part.dtype != np.float64:
+        x0, x1 = x0.astype(np.float64), x1.astype(np.float64)
+    # the interpolation's branch is chosen once for all columns (its results are new
+    # arrays: float64 rows are read in place, not copied first)
+    return _lerp(x0, x1, pos - lo)
 
 
 def median_sorted(values: np.ndarray) -> float:
