@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navapp.tracking.frozen import build_frozen
 from navapp.tracking.smallmath import inverse_3x3
 
 __all__ = [
@@ -85,12 +86,9 @@ class GatedUpdate:
 
     @classmethod
     def _of(cls, accepted: bool, distance2: float, gate: float) -> GatedUpdate:
-        """``GatedUpdate(...)`` with the fields written straight into its ``__dict__``
-        (the frozen dataclass's ``__init__`` sets each by ``object.__setattr__``, once or
-        twice per frame); the same value."""
-        out = object.__new__(cls)
-        out.__dict__.update(accepted=accepted, distance2=distance2, gate=gate)
-        return out
+        """``GatedUpdate(...)`` without ``__init__`` (:func:`build_frozen`; once or twice
+        per frame)."""
+        return build_frozen(cls, accepted=accepted, distance2=distance2, gate=gate)
 
 
 class KalmanFilter:

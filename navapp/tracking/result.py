@@ -8,6 +8,7 @@ from enum import StrEnum
 import numpy as np
 
 from navapp.sequence import ResultRow
+from navapp.tracking.frozen import build_frozen
 
 __all__ = ["NeedleModel", "TipSource", "TrackResult", "TrackStatus"]
 
@@ -56,12 +57,8 @@ class NeedleModel:
         """The model ``NeedleModel(kind, params)`` for a caller that already holds a valid
         ``kind`` and a tuple of Python floats of its size (:meth:`ArcShape.to_model`):
         the same fields without checking and converting them again (the tracker makes
-        three models per frame)."""
-        model = object.__new__(cls)
-        fields = model.__dict__  # what the frozen dataclass's object.__setattr__ fills
-        fields["kind"] = kind
-        fields["params"] = params
-        return model
+        three models per frame; :func:`build_frozen`)."""
+        return build_frozen(cls, kind=kind, params=params)
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,11 +110,10 @@ class TrackResult:
         time_ms: float,
         detection_tip_pixel: np.ndarray | None = None,
     ) -> TrackResult:
-        """``TrackResult(...)`` of the same arguments, filled in one dictionary update
-        instead of the frozen dataclass's twelve ``object.__setattr__`` calls (the
-        tracker's per-frame result; the same fields in the same order)."""
-        result = object.__new__(cls)
-        result.__dict__.update(
+        """``TrackResult(...)`` of the same arguments without ``__init__``
+        (:func:`build_frozen`; the tracker's per-frame result)."""
+        return build_frozen(
+            cls,
             instance=instance,
             status=status,
             tip_lps=tip_lps,
@@ -131,7 +127,6 @@ class TrackResult:
             time_ms=time_ms,
             detection_tip_pixel=detection_tip_pixel,
         )
-        return result
 
     def to_row(self) -> ResultRow:
         """The results.csv row of this frame."""

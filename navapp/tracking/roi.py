@@ -26,6 +26,7 @@ import numpy as np
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
+from navapp.tracking.frozen import build_frozen
 
 __all__ = [
     "StraightBand",
@@ -123,11 +124,10 @@ class StraightBand:
 
     @classmethod
     def _of(cls, geometry, reference, shape, s, y, half_width, all_inside) -> StraightBand:
-        """``StraightBand(...)`` with the fields written straight into the new band's
-        ``__dict__``: the frozen dataclass's ``__init__`` sets them by one
-        ``object.__setattr__`` each (several microseconds per frame); the same band."""
-        band = object.__new__(cls)
-        band.__dict__.update(
+        """``StraightBand(...)`` without ``__init__`` (:func:`build_frozen`; one or two
+        bands per frame)."""
+        return build_frozen(
+            cls,
             geometry=geometry,
             reference=reference,
             shape=shape,
@@ -136,7 +136,6 @@ class StraightBand:
             half_width=half_width,
             all_inside=all_inside,
         )
-        return band
 
     @_cached
     def step_s(self) -> float:

@@ -30,6 +30,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from navapp.tracking.frozen import build_frozen
 from navapp.tracking.stats import percentile_list
 
 __all__ = [
@@ -194,12 +195,9 @@ class DarknessLevel:
 
     @classmethod
     def _of(cls, background: float, noise: float, peak: float, level: float) -> DarknessLevel:
-        """``DarknessLevel(...)`` with the fields written straight into its ``__dict__``
-        (the frozen dataclass's ``__init__`` sets each by ``object.__setattr__``, once per
-        frame); the same value."""
-        out = object.__new__(cls)
-        out.__dict__.update(background=background, noise=noise, peak=peak, level=level)
-        return out
+        """``DarknessLevel(...)`` without ``__init__`` (:func:`build_frozen`; once per
+        frame)."""
+        return build_frozen(cls, background=background, noise=noise, peak=peak, level=level)
 
     @property
     def usable(self) -> bool:

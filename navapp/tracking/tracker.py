@@ -58,6 +58,7 @@ import numpy as np
 from navapp.geometry import PlaneGeometry, normalize
 from navapp.sequence import Frame, Kinematics, TrackingSequence
 from navapp.tracking.curve import ArcShape
+from navapp.tracking.frozen import build_frozen
 from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_arcs
 from navapp.tracking.kalman import CHI2_999, KalmanFilter
 from navapp.tracking.prior import PlanePrior, project_kinematics
@@ -346,11 +347,9 @@ class Detection:
         lateral,
         pixels,
     ) -> Detection:
-        """``Detection(...)`` with the fields written straight into its ``__dict__`` (the
-        frozen dataclass's ``__init__`` sets its eleven fields by one ``object.__setattr__``
-        each, once per frame); the same detection."""
-        out = object.__new__(cls)
-        out.__dict__.update(
+        """``Detection(...)`` without ``__init__`` (:func:`build_frozen`; once per frame)."""
+        return build_frozen(
+            cls,
             shape=shape,
             covariance=covariance,
             coverage=coverage,
@@ -363,7 +362,6 @@ class Detection:
             lateral=lateral,
             pixels=pixels,
         )
-        return out
 
 
 def _geometry_key(g: PlaneGeometry) -> tuple:
