@@ -169,19 +169,21 @@ def _text_values(ds, keyword: str) -> list[str] | None:
     return [] if not text else [v.strip(" \0") for v in text.split("\\")]
 
 
+def _finite_number(text: str, where: str) -> float:
+    """``text`` as a finite float; a :class:`SequenceError` naming ``where`` otherwise."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise SequenceError(f"{where}: {text!r} is not a number") from None
+    if not math.isfinite(x):
+        raise SequenceError(f"{where}: {text!r} is not a finite number")
+    return x
+
+
 def _numbers(values: list[str], where: str, count: int) -> list[float]:
     if len(values) != count:
         raise SequenceError(f"{where} needs {count} numbers, got {len(values)} ({values!r})")
-    out = []
-    for v in values:
-        try:
-            x = float(v)
-        except ValueError:
-            raise SequenceError(f"{where}: {v!r} is not a number") from None
-        if not math.isfinite(x):
-            raise SequenceError(f"{where}: {v!r} is not a finite number")
-        out.append(x)
-    return out
+    return [_finite_number(v, where) for v in values]
 
 
 def _image_size(ds, name: str) -> tuple[int, int]:
@@ -1072,13 +1074,7 @@ def _result_row(rec: list[str]) -> ResultRow:
         for name, t in zip(names.split(","), texts, strict=True):
             if t == "":
                 raise SequenceError(f"{name} is empty while {names} has values")
-            try:
-                x = float(t)
-            except ValueError:
-                raise SequenceError(f"{name}: {t!r} is not a number") from None
-            if not math.isfinite(x):
-                raise SequenceError(f"{name}: {t!r} is not a finite number")
-            values.append(x)
+            values.append(_finite_number(t, name))
         groups.append(np.array(values))
     text = rec[10].strip()
     try:
