@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from tracking_references import along_with_clip
 
 from navapp.geometry import PlaneGeometry
 from navapp.tracking.curve import ArcShape, Reference
@@ -247,27 +248,6 @@ def test_curved_coordinates_local_equal_the_full_tiny_curvature_test(seed):
         assert np.array_equal(s, s_ref) and np.array_equal(lat, lat_ref)
 
 
-def _reference_along(band, values, y_fit, offsets, rows):
-    """NeedleTracker._along with np.clip and fresh temporaries (before the in-place steps)."""
-    r, y_fit = rows, y_fit[rows]
-    pos = (y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :] - band.y[0]) / (
-        band.step_y
-    )
-    n_cols = values.shape[1]
-    c0f = np.floor(pos)
-    ok = (c0f >= 0) & (c0f < n_cols - 1)
-    f = pos - c0f
-    flat = np.clip(c0f, 0, n_cols - 2).astype(np.intp)
-    flat += (r * n_cols)[:, None]
-    vflat = values.reshape(-1)
-    v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
-    if not band.all_inside:
-        inside = band.inside_frame.reshape(-1)
-        ok &= inside.take(flat) & inside.take(flat + 1)
-    v[~ok] = np.nan
-    return v
-
-
 @pytest.mark.parametrize("curved", [False, True])
 def test_along_equals_the_clip_version(tmp_path, curved):
     from dataclasses import replace
@@ -294,7 +274,7 @@ def test_along_equals_the_clip_version(tmp_path, curved):
     offsets = np.concatenate([rng.uniform(-20.0, 20.0, 40), [0.0, -0.3, 0.3]])
     rows = np.arange(0, strip.shape[0], 3)
     got = NeedleTracker._along(band, strip, y_fit, offsets, rows)
-    ref = _reference_along(band, strip, y_fit, offsets, rows)
+    ref = along_with_clip(band, strip, y_fit, offsets, rows)
     assert np.isnan(got).any() and np.array_equal(got, ref, equal_nan=True)
 
 

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from tracking_references import along_with_clip
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking import tracker as tracker_module
@@ -95,30 +96,6 @@ def test_both_sides_median_equals_two_medians(dtype, n_side):
         assert stacked.tobytes() == two.tobytes()
 
 
-def _along_masked(band, values, y_fit, offsets, rows):
-    """NeedleTracker._along as written before round 4 (the mask and clip always)."""
-    r, y_fit = rows, y_fit[rows]
-    pos = y_fit[:, None] + np.asarray(offsets, dtype=np.float64)[None, :]
-    pos -= band.y[0]
-    pos /= band.step_y
-    n_cols = values.shape[1]
-    c0f = np.floor(pos)
-    ok = (c0f >= 0) & (c0f < n_cols - 1)
-    f = pos
-    f -= c0f
-    np.maximum(c0f, 0.0, out=c0f)
-    np.minimum(c0f, n_cols - 2.0, out=c0f)
-    flat = c0f.astype(np.intp)
-    flat += (r * n_cols)[:, None]
-    vflat = values.reshape(-1)
-    v = vflat.take(flat) * (1.0 - f) + vflat.take(flat + 1) * f
-    if not band.all_inside:
-        inside = band.inside_frame.reshape(-1)
-        ok &= inside.take(flat) & inside.take(flat + 1)
-    v[~ok] = np.nan
-    return v
-
-
 class _AlongRecorder(NeedleTracker):
     """A tracker that keeps the arguments of every _along call (the real one runs)."""
 
@@ -149,7 +126,7 @@ def test_along_without_the_mask_equals_the_masked_read():
         for shift in (0.0, float(rng.normal(0.0, 2.0)), 50.0):
             y = y_fit + shift
             got = NeedleTracker._along(band, values, y, offsets, idx)
-            want = _along_masked(band, values, y.copy(), offsets, idx)
+            want = along_with_clip(band, values, y.copy(), offsets, idx)
             assert got.tobytes() == want.tobytes()
             fast += bool(np.isfinite(got).all())
     assert fast > 0
