@@ -38,6 +38,7 @@ __all__ = [
     "find_moving_end",
     "find_void_end",
     "fuse_tip",
+    "no_signal_level",
     "profile_noise",
     "sample_along",
     "signal_loss",
@@ -305,22 +306,48 @@ def profile_noise(values: np.ndarray) -> float:
     return 1.4826 * median_sorted(d) / math.sqrt(2.0)
 
 
-def signal_loss(now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5) -> np.ndarray:
+def no_signal_level(pixels: np.ndarray) -> float:
+    """The value that means no signal in a frame ``pixels`` (H, W): its smallest finite
+    value over every 4th row.
+
+    A needle's void holds no signal (only the noise floor, whose magnitude reaches
+    about 0), so every frame with a needle in it has near-zero-signal pixels; where
+    the pixels were mapped to ``a * I + b`` (a rescale intercept, the simulator's
+    12-bit option) this follows ``b``. Every 4th row reads a quarter of the frame
+    (13 against 32 us for 576x584) and still crosses a void several pixels wide
+    whatever its direction. 0.0 when those rows hold no finite value.
+    """
+    a = np.asarray(pixels)
+    rows = a[::4] if a.ndim == 2 and a.shape[0] >= 4 else a
+    low = float(rows.min()) if rows.size else 0.0
+    if math.isfinite(low):
+        return low
+    finite = rows[np.isfinite(rows)]
+    return float(finite.min()) if finite.size else 0.0
+
+
+def signal_loss(
+    now: np.ndarray, past: np.ndarray, floor_fraction: float = 0.5, zero: float = 0.0
+) -> np.ndarray:
     """Fraction (M,) of ``past``'s signal that ``now`` lost, sample by sample (NaN kept).
 
     ``now`` and ``past`` (M,) are the intensity along the needle in this frame and in
     an earlier frame of the same plane. The anatomy is static, the needle is not:
     the loss is about 0 everywhere except where the void grew since, where it is the
-    void's depth (most of the signal). Intensities below ``floor_fraction`` of the
-    tissue level (the 90th percentile of ``past``) count as that floor: inside a
+    void's depth (most of the signal). Signal counts from ``zero``, the value that
+    means no signal (0 in MR magnitude images; the frame's minimum when a rescale
+    intercept or an arbitrary scale moved it), so the loss does not change when the
+    intensities are mapped to ``a * I + b``. Intensities below ``floor_fraction`` of
+    the tissue level (the 90th percentile of ``past``) count as that floor: inside a
     void that was already there, or in dark tissue, a ratio would be noise.
     """
-    past = np.asarray(past, dtype=np.float64)
+    past = np.asarray(past, dtype=np.float64) - zero
     seen = past[np.isfinite(past)]
     level = percentile(seen, 90.0) if len(seen) else 0.0
     if level <= 0:
         return np.full(past.shape, np.nan)
-    return (past - np.asarray(now, dtype=np.float64)) / np.maximum(past, floor_fraction * level)
+    now = np.asarray(now, dtype=np.float64) - zero
+    return (past - now) / np.maximum(past, floor_fraction * level)
 
 
 def darkened_start(

@@ -89,6 +89,7 @@ from navapp.tracking.tip import (
     find_moving_end,
     find_void_end,
     fuse_tip,
+    no_signal_level,
     profile_noise,
     sample_along,
     signal_loss,
@@ -1190,10 +1191,11 @@ class NeedleTracker:
         return s, prof, (centre, y_det, curve_local)
 
     def _now_past(self, det: Detection, s: np.ndarray, samples: tuple, past_pixels):
-        """The pair (now, past) (M,) of the unmasked centreline intensity in this frame and
-        in ``past_pixels`` (an earlier frame of the same plane) at the points of
-        :meth:`_tip_profile`'s arc lengths ``s`` (M,) mm, from its ``samples``: this
-        frame's profile is read once, the earlier frame only when it is needed."""
+        """(now, past, zero): the unmasked centreline intensity (M,) in this frame and in
+        ``past_pixels`` (an earlier frame of the same plane) at the points of
+        :meth:`_tip_profile`'s arc lengths ``s`` (M,) mm, from its ``samples`` (this
+        frame's profile is read once, the earlier frame only when it is needed), and
+        this frame's :func:`no_signal_level`, from which both count their signal."""
         centre, y_det, curve_local = samples
         band = det.band
         if y_det is None:
@@ -1201,7 +1203,7 @@ class NeedleTracker:
         if curve_local is None:
             curve_local = band.shape.points_local(s), band.shape.tangents_local(s)
         past = _centreline(past_pixels, band, *curve_local, y_det, band.step_y)
-        return centre, past
+        return centre, past, no_signal_level(det.pixels)
 
     def _tip_half_columns(self, detection_offset_mm: float | None, step: float) -> int:
         """Half width (columns of ``step`` mm) of the band read for the tip profile: the
@@ -1375,9 +1377,10 @@ class NeedleTracker:
         """:func:`find_moving_end` on the (now, past) centreline pair of :meth:`_tip_profile`
         at arc lengths ``s`` (M,) mm, the robot having advanced ``advance_mm`` since."""
         c = self.config
+        now, past, zero = now_past
         return find_moving_end(
             s,
-            signal_loss(*now_past),
+            signal_loss(now, past, zero=zero),
             advance_mm,
             s_expected,
             c.end_search_mm,
