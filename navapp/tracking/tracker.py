@@ -199,6 +199,13 @@ class TrackerConfig:
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
         used (off: used unless a moving end contradicts it).
+        moving_end_veto (on): before the confirmation, static ends that agree and
+        advance do not confirm the image end while a moving end kept from the last
+        reinit_end_window frames lies more than end_confirm_mm from them (see
+        :meth:`NeedleTracker._moving_disagree`). Realistic straight seed 14 of a
+        60-frame simulation confirmed a dark structure 3.4 mm beyond the tip at frame
+        17 (its edge crept 1.3 mm while the robot advanced 2.0) against a moving end
+        1.3 mm short of the robot's depth, and kept the 4 mm error for 40 frames.
         static_end_without_motion (on): before the confirmation, when a frame to
         compare with exists but the moving end finds nothing, the static end (the
         step nearest the expected tip) still counts toward the confirmation of
@@ -288,6 +295,7 @@ class TrackerConfig:
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
+    moving_end_veto: bool = True
     confirm_moved_end_after: int = 3
     reinit_end_window: int = 12
     reinit_inflation: float = 4.0
@@ -1447,6 +1455,19 @@ class NeedleTracker:
         fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
 
+    def _moving_disagree(self, group) -> bool:
+        """Whether a moving end kept from the last ``reinit_end_window`` frames lies more
+        than ``end_confirm_mm`` from the static ``group`` about to confirm the image end.
+
+        ``group``: pending (frame, z, ...) ends that agree and advance. A dark structure
+        just beyond the tip creeps forward as the void reaches into it, so its static
+        edge can pass the advance test; a moving end is the far edge of what darkened
+        since an earlier frame, which such a structure does not make.
+        """
+        z_group = float(np.median([e[1] for e in group]))
+        tolerance = self.config.end_confirm_mm
+        return any(e[4] and abs(e[1] - z_group) > tolerance for e in self._end_pending)
+
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
         """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
         c = self.config
@@ -1481,6 +1502,8 @@ class NeedleTracker:
                 group = _agree_and_advance(moved, c.confirm_moved_end_after, c.end_confirm_mm)
             if group is None:
                 group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
+                if group is not None and c.moving_end_veto and self._moving_disagree(group):
+                    group = None
             if group is None or group[-1][0] != self._frames:
                 tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
                 return tentative or (kin_arc, TipSource.KINEMATICS)
