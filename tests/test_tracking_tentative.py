@@ -3,7 +3,8 @@
 The rule on hand-made pending ends (agreeing ends pull the tip, disagreeing ones do
 not, static ends never), then realistic straight seed 22 (a training seed), whose
 image end is not confirmed within its first 25 frames: the robot reports the tip
-~2 mm too deep and the moving ends seen meanwhile already show the real end.
+~2 mm too deep and the moving ends seen meanwhile already show the real end. The
+newest tentative offset outlives its window (``tentative_memory``).
 """
 
 from __future__ import annotations
@@ -55,6 +56,52 @@ def test_agreeing_moving_ends_pull_the_tip_disagreeing_or_weak_static_do_not():
     assert _tracker(TrackerConfig(), old)._tentative_tip(40.6, 4.09, 40.6) is None
     off = _tracker(TrackerConfig(tentative_sigma_mm=0.0), agree)
     assert off._tentative_tip(40.6, 4.09, 40.6) is None
+
+
+def test_the_newest_tentative_offset_outlives_its_window():
+    agree = [(8, -2.0, 38.0, 40.0, True, 6.0), (9, -2.4, 37.9, 40.3, True, 6.0)]
+    tracker = _tracker(TrackerConfig(), agree)
+    tracker._tentative_tip(40.6, 4.09, 40.6)
+    # 20 frames on, the ends have left the reinit_end_window (12 frames)
+    tracker._frames = 30
+    tracker._end_pending = [e for e in tracker._end_pending if e[0] >= 30 - 12]
+    tip = tracker._tentative_tip(48.0, 4.09, 48.0)
+    # the offset -2.2 at sd 1.0, grown by q_depth_mm (0.05) per frame for 20 frames
+    var = 1.0 + 20 * 0.05**2
+    w = 4.09 / (4.09 + var)
+    assert tip[0] == pytest.approx(48.0 - w * 2.2)
+    assert tip[1] is TipSource.IMAGE
+    forgetful = _tracker(TrackerConfig(tentative_memory=False), agree)
+    forgetful._tentative_tip(40.6, 4.09, 40.6)
+    forgetful._frames = 30
+    forgetful._end_pending = []
+    assert forgetful._tentative_tip(48.0, 4.09, 48.0) is None
+    # ends that disagree now still leave the robot's depth alone
+    tracker._end_pending = [(29, -2.0, 46.0, 48.0, True, 6.0), (30, 0.5, 48.5, 48.0, True, 6.0)]
+    assert tracker._tentative_tip(48.0, 4.09, 48.0) is None
+
+
+def test_a_moving_end_seen_once_keeps_the_tip_off_the_robot_depth():
+    # realistic straight seed 19 of a 60-frame simulation: one moving end at frame 21
+    # (the robot 3.9 mm too deep), then a dark structure hides the void's end; from
+    # frame 34 to 37, without the memory, the tip went back to the robot's depth (a
+    # second moving end at frame 38)
+    sim = simulate_sequence(SimulationConfig.realistic(frames=60, seed=19))
+
+    def along(config):
+        tracker = NeedleTracker(sim.kinematics, config)
+        out = {}
+        for frame, truth in zip(sim.frames[:38], sim.truth.frames[:38], strict=True):
+            r = tracker.step(frame)
+            if truth.visible and r.tip_lps is not None:
+                out[frame.instance] = float((r.tip_lps - truth.tip) @ truth.direction)
+        return np.array([out[i] for i in range(34, 38) if i in out])
+
+    with_memory = along(TrackerConfig())
+    without = along(TrackerConfig(tentative_memory=False))
+    assert len(with_memory) >= 3
+    assert np.abs(with_memory).max() < 1.0
+    assert np.abs(without).min() > 2.0
 
 
 def _along_rms(sim, config: TrackerConfig, last: int) -> tuple[bool, float]:

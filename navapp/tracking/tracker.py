@@ -167,6 +167,13 @@ class TrackerConfig:
         tentative_sigma_mm (1.0): until the confirmation, the tip is fused with the
         agreeing moving ends of the last reinit_end_window frames at this sd (mm), the
         filter untouched (see :meth:`NeedleTracker._tentative_tip`; 0 turns it off).
+        tentative_memory (on): once those ends have left the window, the newest
+        tentative offset is still used, its variance grown by q_depth_mm ** 2 per frame
+        (the filter's own model of the robot's drift), until new ends replace it or the
+        image end is confirmed. Realistic straight seed 19 of a 60-frame simulation saw
+        one moving end at frame 21, then a dark structure hid the void's end: frames
+        34-37 went back to the robot's depth, 2.4-3.4 mm too deep (1.976 -> 1.808 mm
+        over the run; seeds 0-39 of 220 frames unchanged).
         tentative_when_predicted (on): a frame without a trustworthy detection
         (``predicted``) before the confirmation reports the same tentative tip as a
         tracked one would (the ends kept are evidence of the depth offset, not of this
@@ -308,6 +315,7 @@ class TrackerConfig:
     doubtful_end_needs_motion: bool = True
     static_end_without_motion: bool = True
     tentative_sigma_mm: float = 1.0
+    tentative_memory: bool = True
     tentative_when_predicted: bool = True
     strong_end_contrast: float = 50.0
     tip_band_follows_detection: bool = True
@@ -403,6 +411,8 @@ class NeedleTracker:
         self._end_confirmed = False
         # (frame, z mm, image end arc mm, robot arc mm, moved, contrast) before the confirmation
         self._end_pending: list[tuple] = []
+        # (frame, z mm) of the newest tentative offset from agreeing moving ends
+        self._tentative_last: tuple[int, float] | None = None
         self._end_rejected: list[tuple[int, float, float, float]] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
@@ -690,6 +700,7 @@ class NeedleTracker:
         self._end_confirmed = False
         self._end_pending.clear()
         self._static_ends.clear()
+        self._tentative_last = None
         return True
 
     def _depth_for(self, instance: int) -> float:
@@ -1445,14 +1456,22 @@ class NeedleTracker:
         strong = c.strong_end_contrast
         kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
         if not kept:
-            return None
+            last = self._tentative_last
+            if last is None or not c.tentative_memory:
+                return None
+            # the robot's offset drifts by q_depth_mm per frame (the filter's own model),
+            # so the newest tentative offset still beats the robot's depth alone
+            var = c.tentative_sigma_mm**2 + (self._frames - last[0]) * c.q_depth_mm**2
+            fused = fuse_tip(kin_arc, kin_var, s_kin + last[1], var)
+            return fused.arc_mm, fused.source
         # a strong static step alone cannot tell the void's end from a structure that
         # stands still: only when every end seen lately agrees with it
         zs = [e[1] for e in (recent if any(not e[4] for e in kept) else kept)]
         if max(zs) - min(zs) > c.end_confirm_mm:
             return None
-        zs = [e[1] for e in kept]
-        fused = fuse_tip(kin_arc, kin_var, s_kin + float(np.median(zs)), c.tentative_sigma_mm**2)
+        z = float(np.median([e[1] for e in kept]))
+        self._tentative_last = (self._frames, z)
+        fused = fuse_tip(kin_arc, kin_var, s_kin + z, c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
 
     def _moving_disagree(self, group) -> bool:
