@@ -82,26 +82,31 @@ def test_the_newest_tentative_offset_outlives_its_window():
 
 
 def test_a_moving_end_seen_once_keeps_the_tip_off_the_robot_depth():
-    # realistic straight seed 19 of a 60-frame simulation: one moving end at frame 21
-    # (the robot 3.9 mm too deep), then a dark structure hides the void's end; from
-    # frame 34 to 37, without the memory, the tip went back to the robot's depth (a
-    # second moving end at frame 38)
-    sim = simulate_sequence(SimulationConfig.realistic(frames=60, seed=19))
+    # realistic curved seed 12 (220 frames): the moving ends seen before frame 18 leave
+    # the window while the image end is not yet confirmed; without the memory, frames
+    # 18-27 (but 21, which has an end of its own) went back to the robot's depth
+    # (0.6-1.5 mm too deep); frames 22-27 are checked
+    sim = simulate_sequence(SimulationConfig.realistic(seed=12, curved=True))
 
     def along(config):
         tracker = NeedleTracker(sim.kinematics, config)
         out = {}
-        for frame, truth in zip(sim.frames[:38], sim.truth.frames[:38], strict=True):
+        for frame, truth in zip(sim.frames[:27], sim.truth.frames[:27], strict=True):
             r = tracker.step(frame)
-            if truth.visible and r.tip_lps is not None:
-                out[frame.instance] = float((r.tip_lps - truth.tip) @ truth.direction)
-        return np.array([out[i] for i in range(34, 38) if i in out])
+            if truth.visible and r.tip_lps is not None and frame.instance >= 22:
+                out[frame.instance] = (
+                    float((r.tip_lps - truth.tip) @ truth.direction),
+                    r.tip_source,
+                )
+        return out
 
     with_memory = along(TrackerConfig())
     without = along(TrackerConfig(tentative_memory=False))
-    assert len(with_memory) >= 3
-    assert np.abs(with_memory).max() < 1.0
-    assert np.abs(without).min() > 2.0
+    assert len(with_memory) == 6
+    assert max(abs(a) for a, _ in with_memory.values()) < 0.6
+    assert all(src is TipSource.IMAGE for _, src in with_memory.values())
+    assert all(src is TipSource.KINEMATICS for _, src in without.values())
+    assert float(np.mean([a for a, _ in without.values()])) > 0.5
 
 
 def _along_rms(sim, config: TrackerConfig, last: int) -> tuple[bool, float]:

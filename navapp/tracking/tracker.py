@@ -134,8 +134,17 @@ class TrackerConfig:
         the whole box (straight needles always do).
     Refit: fit_band_mm (inlier band half width), correlation_mm.
     Detection quality: min_coverage (fraction of the expected length with inliers),
-        min_snr (median response along the refit over the ROI background, in noise
-        units), min_length_mm.
+        min_snr (the response along the refit over the null lines beside it, in noise
+        units, each taken at score_quantile along the rows: 50, the median, for arcs;
+        line_score_quantile, 65, for straight needles), min_length_mm. A line scored
+        at the median needs the void over half of the expected length: on realistic
+        60-frame simulations, whose three gaps of 3-8 mm fall on a 28-49 mm shaft, the
+        straight needle was seldom detected (dev seeds 0-19 mean tip RMSE 1.585 mm,
+        seeds tracked in 0-2 of 60 frames); at 65 it is (1.080, with
+        static_confirm_chi2), while 220-frame runs and the thesis images do not
+        change. Arcs keep the median: their three parameters bent onto curved dark
+        structures more often when scored at 65 (60-frame curved seeds 17 and 19,
+        3.2 -> 6.2 and 3.9 -> 5.9 mm).
     Tip: end_search_mm (window around the expected tip), void_tip_offset_mm (known
         calibration: the void ends this far past the real tip, 0 if unknown),
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
@@ -170,10 +179,10 @@ class TrackerConfig:
         tentative_memory (on): once those ends have left the window, the newest
         tentative offset is still used, its variance grown by q_depth_mm ** 2 per frame
         (the filter's own model of the robot's drift), until new ends replace it or the
-        image end is confirmed. Realistic straight seed 19 of a 60-frame simulation saw
-        one moving end at frame 21, then a dark structure hid the void's end: frames
-        34-37 went back to the robot's depth, 2.4-3.4 mm too deep (1.976 -> 1.808 mm
-        over the run; seeds 0-39 of 220 frames unchanged).
+        image end is confirmed. Realistic curved seed 12: frames 18-27 went back to the
+        robot's depth (0.6-1.5 mm too deep), 0.591 -> 0.546 mm over the run; realistic
+        straight seed 19 of a 60-frame simulation, before line_score_quantile, 1.976 ->
+        1.808 mm.
         tentative_when_predicted (on): a frame without a trustworthy detection
         (``predicted``) before the confirmation reports the same tentative tip as a
         tracked one would (the ends kept are evidence of the depth offset, not of this
@@ -206,6 +215,15 @@ class TrackerConfig:
         than end_validate_mm from the expected tip is used only when a moving end
         agrees with it; without a frame to compare with or a moving end, it is not
         used (off: used unless a moving end contradicts it).
+        static_confirm_chi2 (3.841, the 95 % point of chi-square with 1 degree of
+        freedom; 0 = off): static ends that agree and advance confirm the image end
+        only when their offset z from the robot's depth satisfies z^2 <= this times
+        (sigma_depth_mm^2 + the end's variance + depth_noise_mm^2); farther offsets
+        need moving ends (confirm_moved_end_after), which a structure does not make.
+        The gate of _fuse_end (99.9 %) allows 7 mm: on 60-frame realistic straight
+        seed 3, scored at line_score_quantile 65, a structure 5.7 mm beyond the robot's
+        depth was confirmed and the tip stayed 7-8 mm too deep (1.43 mm with the gate,
+        6.48 without).
         moving_end_veto (on): before the confirmation, static ends that agree and
         advance do not confirm the image end while a moving end kept from the last
         reinit_end_window frames lies more than end_confirm_mm from them (see
@@ -281,6 +299,7 @@ class TrackerConfig:
     min_snr: float = 8.0
     null_offsets_mm: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0)
     score_quantile: float = 50.0
+    line_score_quantile: float = 65.0
     min_null_spread: float = 0.1
     valley_offset_mm: float = 3.0
     min_contrast: float = 0.5
@@ -302,6 +321,7 @@ class TrackerConfig:
     reinit_after: int = 3
     reinit_end_after: int = 8
     confirm_end_after: int = 6
+    static_confirm_chi2: float = 3.841
     moving_end_veto: bool = True
     confirm_moved_end_after: int = 3
     reinit_end_window: int = 12
@@ -403,6 +423,8 @@ class NeedleTracker:
         self.kinematics = kinematics
         self.config = config or TrackerConfig()
         self.curved = kinematics.curvature is not None
+        c = self.config
+        self._score_q = c.score_quantile if self.curved else c.line_score_quantile
         self._filter: KalmanFilter | None = None
         self._prior: PlanePrior | None = None
         self._prior_key: tuple | None = None
@@ -1091,11 +1113,11 @@ class NeedleTracker:
             rows_q = np.empty((1 + nulls.shape[1], nulls.shape[0]))
             rows_q[0] = prof
             rows_q[1:] = nulls.T
-            q_all = percentile_columns(rows_q.T, c.score_quantile, overwrite_input=True).tolist()
+            q_all = percentile_columns(rows_q.T, self._score_q, overwrite_input=True).tolist()
             score, null = q_all[0], q_all[1:]
         else:
-            null = percentile_columns(nulls, c.score_quantile).tolist()
-            score = percentile(prof, c.score_quantile)
+            null = percentile_columns(nulls, self._score_q).tolist()
+            score = percentile(prof, self._score_q)
         # the null lines' median and median absolute deviation in floats (a dozen values)
         centre = _median_of_floats(null)
         spread = max(
@@ -1523,6 +1545,12 @@ class NeedleTracker:
                 group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
                 if group is not None and c.moving_end_veto and self._moving_disagree(group):
                     group = None
+                if group is not None and c.static_confirm_chi2 > 0:
+                    # static ends alone confirm only an offset the robot makes likely
+                    zg = float(np.median([e[1] for e in group]))
+                    var = c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
+                    if zg * zg > c.static_confirm_chi2 * var:
+                        group = None
             if group is None or group[-1][0] != self._frames:
                 tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
                 return tentative or (kin_arc, TipSource.KINEMATICS)
