@@ -119,20 +119,26 @@ def _port(value: int, what: str) -> int:
 
 
 def _wait_for_interrupt(stop: threading.Event | None) -> None:
-    """Block until Ctrl-C, SIGTERM or ``stop`` is set."""
+    """Block until Ctrl-C, SIGTERM or ``stop`` is set.
+
+    In the main thread both signals only set an event: a KeyboardInterrupt raised at
+    an arbitrary point of the wait (inside a lock's acquire) is not needed to stop.
+    """
     event = stop or threading.Event()
-    previous = None
+    previous: dict[int, object] = {}
     if threading.current_thread() is threading.main_thread():
-        previous = signal.getsignal(signal.SIGTERM)
-        signal.signal(signal.SIGTERM, lambda *_: event.set())
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.getsignal(sig)
+            signal.signal(sig, lambda *_: event.set())
     try:
         while not event.wait(0.5):
             pass
     except KeyboardInterrupt:
         pass
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            if handler is not None:  # None: not installed from Python, nothing to restore
+                signal.signal(sig, handler)
 
 
 def _start(server_start: Callable[[], object], host: str, port: int, what: str) -> None:
