@@ -152,13 +152,18 @@ def hough_lines_bounded(
     theta_step: float = np.radians(1.0),
     *,
     points_h: np.ndarray | None = None,
+    prior: np.ndarray | None = None,
 ) -> LinePeak | None:
     """Standard Hough Transform over ``rho0 +- drho`` x ``theta0 +- dtheta`` only.
 
     ``points`` (N, 2) as (x, y); ``weights`` (N,) votes per point (None: 1 each).
     Angles in radians. Returns None when no point votes inside the window.
     ``points_h``: the same points as homogeneous rows (3, N) (x, y, 1), when the caller
-    has them (the window's offset then rides in the one product).
+    has them (the window's offset then rides in the one product). ``prior``: the
+    covariance (2, 2) of (rho, theta) about (rho0, theta0); with it the peak's bin is
+    the maximum of the votes times that Gaussian (a line the prior makes unlikely
+    needs many more votes), from which the search climbs to the unweighted
+    accumulator's own local maximum, refined there as without a prior.
     """
     if points_h is None:
         pts = np.asarray(points, dtype=np.float64)
@@ -194,6 +199,10 @@ def hough_lines_bounded(
     ri = q.astype(np.intp).ravel()
     full = np.bincount(ri, weights=w.repeat(n_theta), minlength=(n_rho + 2) * n_theta)
     acc = full[n_theta:-n_theta]  # the (n_rho, n_theta) accumulator, row-major
+    if prior is not None and acc.any():
+        return _peak_with_prior(
+            acc.reshape(n_rho, n_theta), prior, rho_min, rho_step, thetas, theta0, theta_step
+        )
     small = acc.size <= _PYTHON_PEAK_BELOW
     if small:
         votes = acc.tolist()
@@ -210,6 +219,42 @@ def hough_lines_bounded(
     else:
         r_f, t_f, v = _peak_refined_2d(acc)
     return LinePeak(rho_min + r_f * rho_step, float(theta0 + (t_f - n_theta // 2) * theta_step), v)
+
+
+def _peak_with_prior(
+    acc: np.ndarray,
+    prior: np.ndarray,
+    rho_min: float,
+    rho_step: float,
+    thetas: np.ndarray,
+    theta0: float,
+    theta_step: float,
+) -> LinePeak:
+    """:func:`hough_lines_bounded`'s peak of ``acc`` (n_rho, n_theta) with a Gaussian
+    prior of covariance ``prior`` (2, 2) about the window's centre."""
+    n_rho, n_theta = acc.shape
+    info = np.linalg.inv(np.asarray(prior, dtype=np.float64))
+    d_rho = (np.arange(n_rho) - n_rho // 2)[:, None] * rho_step
+    d_theta = (thetas - theta0)[None, :]
+    d2 = info[0, 0] * d_rho**2 + 2.0 * info[0, 1] * d_rho * d_theta + info[1, 1] * d_theta**2
+    i, j = divmod(int((acc * np.exp(-0.5 * d2)).argmax()), n_theta)
+    while True:  # up the unweighted votes to their local maximum
+        i0, i1, j0, j1 = max(i - 1, 0), min(i + 2, n_rho), max(j - 1, 0), min(j + 2, n_theta)
+        window = acc[i0:i1, j0:j1]
+        bi, bj = divmod(int(window.argmax()), window.shape[1])
+        if window[bi, bj] <= acc[i, j]:
+            break
+        i, j = i0 + bi, j0 + bj
+    centre = float(acc[i, j])
+    rf = float(i)
+    if 0 < i < n_rho - 1:
+        rf += _parabolic_offset(float(acc[i - 1, j]), centre, float(acc[i + 1, j]))
+    cf = float(j)
+    if 0 < j < n_theta - 1:
+        cf += _parabolic_offset(float(acc[i, j - 1]), centre, float(acc[i, j + 1]))
+    return LinePeak(
+        rho_min + rf * rho_step, float(theta0 + (cf - n_theta // 2) * theta_step), centre
+    )
 
 
 @dataclass(frozen=True)

@@ -132,6 +132,16 @@ class TrackerConfig:
         there outvoted the needle in the first frames of the realistic curved seed 15,
         whose detections the gate then rejected (tip RMSE 1.39 -> 0.87 mm); 0 searches
         the whole box (straight needles always do).
+        line_prior_until_accepted (straight needles; on): until a detection has entered
+        the filter, the line Hough's peak is chosen by its votes times the prior's
+        Gaussian over (e, phi), then moved up to the votes' own local maximum
+        (:func:`hough_lines_bounded` ``prior``). In the first frame of a 60-frame
+        realistic simulation (seed 20) a dark structure parallel to the needle, 5.2 mm
+        beside the robot's line (2.6 sigma), outvoted the needle; the gate accepted it
+        (chi-square 10.8 < 13.8) and the tip stayed 9 mm off (9.18 -> 1.16 mm, and
+        its one invisible frame reported tracked no longer is). Later frames search
+        the whole box: detections the gate rejects must still be found, or the
+        restart of a wrong shape would never come.
     Refit: fit_band_mm (inlier band half width), correlation_mm.
     Detection quality: min_coverage (fraction of the expected length with inliers),
         min_snr (the response along the refit over the null lines beside it, in noise
@@ -285,6 +295,7 @@ class TrackerConfig:
     roi_ahead_mm: float = 10.0
     hough_max_direction_deg: float = 15.0
     hough_ellipse_sigmas: float = 3.0
+    line_prior_until_accepted: bool = True
     smooth_mm: float = 0.35
     background_gap_mm: float = 1.0
     noise_factor: float = 3.0
@@ -429,6 +440,7 @@ class NeedleTracker:
         self._prior: PlanePrior | None = None
         self._prior_key: tuple | None = None
         self._missed = 0
+        self._accepted_any = False  # a detection has entered the filter
         self._frames = 0
         self._end_confirmed = False
         # (frame, z mm, image end arc mm, robot arc mm, moved, contrast) before the confirmation
@@ -583,6 +595,7 @@ class NeedleTracker:
             else:
                 self._tip_history.append((s_kin, detection.pixels, prior))
             self._missed = 0
+            self._accepted_any = True
             status = TrackStatus.TRACKED
         else:
             self._missed += int(in_plane)
@@ -982,6 +995,14 @@ class NeedleTracker:
         p_step = max(math.radians(c.phi_step_deg), 2.0 * p_half / (c.max_bins - 1))
         if not self.curved:
             # the SHT in the reference frame: theta = 90 deg + phi, rho = e cos(phi)
+            prior_cov = None
+            if c.line_prior_until_accepted and not self._accepted_any and P is not None:
+                # the first detection: the votes weighed by the robot's prior, so a dark
+                # structure beside the needle needs far more of them; (rho, theta) =
+                # (e cos phi, 90 deg + phi)
+                cp, sp_ = math.cos(shape.phi), math.sin(shape.phi)
+                J = np.array([[cp, -shape.e * sp_], [0.0, 1.0]])
+                prior_cov = J @ P[:2, :2] @ J.T
             peak = hough_lines_bounded(
                 local,
                 weights,
@@ -992,6 +1013,7 @@ class NeedleTracker:
                 rho_step=e_step,
                 theta_step=p_step,
                 points_h=local_h,
+                prior=prior_cov,
             )
             if peak is None:
                 return None
