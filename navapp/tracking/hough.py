@@ -88,9 +88,14 @@ def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], 
 def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
     """:func:`_peak_refined` of a 2D accumulator (rows, columns) in scalars:
     the refined row and column of the maximum and its value."""
+    i, j = divmod(int(acc.argmax()), acc.shape[1])
+    return _refined_at(acc, i, j)
+
+
+def _refined_at(acc: np.ndarray, i: int, j: int) -> tuple[float, float, float]:
+    """The row and column of bin (i, j) of ``acc`` (rows, columns) refined by a parabola
+    through each axis' neighbours (none at an edge), and the bin's value."""
     n_r, n_c = acc.shape
-    flat_i = int(acc.argmax())
-    i, j = divmod(flat_i, n_c)
     row = acc[i].tolist()
     centre = row[j]
     rf = (
@@ -245,13 +250,7 @@ def _peak_with_prior(
         if window[bi, bj] <= acc[i, j]:
             break
         i, j = i0 + bi, j0 + bj
-    centre = float(acc[i, j])
-    rf = float(i)
-    if 0 < i < n_rho - 1:
-        rf += _parabolic_offset(float(acc[i - 1, j]), centre, float(acc[i + 1, j]))
-    cf = float(j)
-    if 0 < j < n_theta - 1:
-        cf += _parabolic_offset(float(acc[i, j - 1]), centre, float(acc[i, j + 1]))
+    rf, cf, centre = _refined_at(acc, i, j)
     return LinePeak(
         rho_min + rf * rho_step, float(theta0 + (cf - n_theta // 2) * theta_step), centre
     )
