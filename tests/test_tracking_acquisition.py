@@ -1,4 +1,4 @@
-"""The first detection of a straight needle weighs the Hough votes by the robot's prior.
+"""The first detection weighs the Hough votes by the robot's prior (lines and arcs).
 
 A dark structure parallel to the needle, a few millimetres beside the robot's line,
 can hold more votes than a needle that gaps half hide. Until a detection has entered
@@ -73,3 +73,21 @@ def test_a_parallel_structure_is_not_taken_for_the_needle_in_the_first_frame():
     votes_only, invisible_votes_only = _run(TrackerConfig(line_prior_until_accepted=False))
     assert votes_only > 5.0 and invisible_votes_only >= 1  # measured: 9.18 mm, 1 frame
     assert rmse < 1.5 and invisible == 0  # measured: 1.16 mm
+
+
+def test_the_first_arc_is_weighed_by_the_prior_too():
+    # realistic curved seed 8 of a 60-frame simulation: measured 4.56 mm with the votes
+    # alone (the first arc bent onto a dark structure), 1.63 with the prior
+    sim = simulate_sequence(SimulationConfig.realistic(frames=60, seed=8, curved=True))
+
+    def rmse(config):
+        tracker = NeedleTracker(sim.kinematics, config)
+        errors = []
+        for frame, truth in zip(sim.frames, sim.truth.frames, strict=True):
+            r = tracker.step(frame)
+            if truth.visible and r.tip_lps is not None:
+                errors.append(float(np.linalg.norm(r.tip_lps - truth.tip)))
+        return float(np.sqrt(np.mean(np.square(errors))))
+
+    assert rmse(TrackerConfig(arc_prior_until_accepted=False)) > 4.0
+    assert rmse(TrackerConfig()) < 2.0

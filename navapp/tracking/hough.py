@@ -55,10 +55,14 @@ def _parabolic_offset(left: float, centre: float, right: float) -> float:
     return min(max(float(0.5 * (left - right) / den), -0.5), 0.5)
 
 
-def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], float]:
-    """Index of the accumulator's maximum, its sub-bin refinement per axis, and its value."""
+def _peak_refined(
+    acc: np.ndarray, flat_i: int | None = None
+) -> tuple[tuple[int, ...], tuple[float, ...], float]:
+    """Index of the accumulator's maximum (or of its bin ``flat_i``), its sub-bin
+    refinement per axis, and its value."""
     flat = acc.reshape(-1)
-    flat_i = int(flat.argmax())
+    if flat_i is None:
+        flat_i = int(flat.argmax())
     idx = []
     rest = flat_i
     for n in reversed(acc.shape):  # np.unravel_index without its overhead
@@ -83,6 +87,21 @@ def _peak_refined(acc: np.ndarray) -> tuple[tuple[int, ...], tuple[float, ...], 
         else:
             refined.append(float(i))
     return tuple(int(i) for i in idx), tuple(refined), centre
+
+
+def _climb(acc: np.ndarray, start) -> int:
+    """Flat index of the local maximum of ``acc`` (any dimensions) reached from the bin
+    ``start`` (a tuple of indices) by steps to the largest neighbour."""
+    idx = tuple(int(i) for i in start)
+    while True:
+        window = tuple(
+            slice(max(i - 1, 0), min(i + 2, n)) for i, n in zip(idx, acc.shape, strict=True)
+        )
+        sub = acc[window]
+        best = np.unravel_index(int(sub.argmax()), sub.shape)
+        if sub[best] <= acc[idx]:
+            return int(np.ravel_multi_index(idx, acc.shape))
+        idx = tuple(w.start + int(b) for w, b in zip(window, best, strict=True))
 
 
 def _peak_refined_2d(acc: np.ndarray) -> tuple[float, float, float]:
@@ -242,14 +261,8 @@ def _peak_with_prior(
     d_rho = (np.arange(n_rho) - n_rho // 2)[:, None] * rho_step
     d_theta = (thetas - theta0)[None, :]
     d2 = info[0, 0] * d_rho**2 + 2.0 * info[0, 1] * d_rho * d_theta + info[1, 1] * d_theta**2
-    i, j = divmod(int((acc * np.exp(-0.5 * d2)).argmax()), n_theta)
-    while True:  # up the unweighted votes to their local maximum
-        i0, i1, j0, j1 = max(i - 1, 0), min(i + 2, n_rho), max(j - 1, 0), min(j + 2, n_theta)
-        window = acc[i0:i1, j0:j1]
-        bi, bj = divmod(int(window.argmax()), window.shape[1])
-        if window[bi, bj] <= acc[i, j]:
-            break
-        i, j = i0 + bi, j0 + bj
+    start = divmod(int((acc * np.exp(-0.5 * d2)).argmax()), n_theta)
+    i, j = divmod(_climb(acc, start), n_theta)  # up the unweighted votes
     rf, cf, centre = _refined_at(acc, i, j)
     return LinePeak(
         rho_min + rf * rho_step, float(theta0 + (cf - n_theta // 2) * theta_step), centre
@@ -343,6 +356,7 @@ def hough_tangent_arcs(
     *,
     min_distance: float = 3.0,
     ellipse: tuple[np.ndarray, np.ndarray, float] | None = None,
+    prior_weight: bool = False,
 ) -> ArcPeak | None:
     """Hough over arcs tangent-parametrised at the entry: ``(e, phi, kappa)`` boxes.
 
@@ -352,7 +366,10 @@ def hough_tangent_arcs(
     passes through them). ``ellipse`` = (centre (3,), covariance (3, 3), d2) keeps only
     the bins whose squared Mahalanobis distance from ``centre`` is at most ``d2``
     (the box's corners lie up to sqrt(3) times further out than its faces, in
-    sigmas). Returns None when nothing votes inside the box (or the ellipse).
+    sigmas). ``prior_weight`` (with ``ellipse``): the peak's bin is the maximum of
+    the votes times the ellipse's Gaussian, from which the search climbs to the
+    votes' own local maximum, as :func:`hough_lines_bounded` does with ``prior``.
+    Returns None when nothing votes inside the box (or the ellipse).
     """
     q = np.asarray(local_points, dtype=np.float64)
     if q.shape[0] == 0:
@@ -413,6 +430,17 @@ def hough_tangent_arcs(
         acc[d2 > d2_max] = 0.0
         if not acc.any():
             return None
+        if prior_weight:
+            start = np.unravel_index(int((acc * np.exp(-0.5 * d2)).argmax()), acc.shape)
+            _, (ie, ip, ik), v = _peak_refined(acc, _climb(acc, start))
+            return ArcPeak(
+                ArcShape(
+                    float(e_range[0] + ie * e_step),
+                    float(phi_range[0] + ip * phi_step),
+                    float(kappa_range[0] + ik * kappa_step),
+                ),
+                v,
+            )
     _, (ie, ip, ik), v = _peak_refined(acc)
     return ArcPeak(
         ArcShape(

@@ -142,6 +142,12 @@ class TrackerConfig:
         its one invisible frame reported tracked no longer is). Later frames search
         the whole box: detections the gate rejects must still be found, or the
         restart of a wrong shape would never come.
+        arc_prior_until_accepted (curved needles; on): the same for the arc Hough, its
+        votes weighed by the prediction's Gaussian over (e, phi, kappa) inside the
+        hough_ellipse_sigmas ellipse. Realistic curved runs: 60 frames, seed 8 4.56 ->
+        1.63 mm (dev seeds 0-19 1.926 -> 1.741, validation 20-39 1.783 -> 1.691); 100
+        frames, seed 3 10.62 -> 4.74 (seeds 0-39 1.412 -> 1.174); a few seeds worse
+        (60 frames seed 18 +0.42, 100 frames seed 15 +0.25).
     Refit: fit_band_mm (inlier band half width), correlation_mm.
     Detection quality: min_coverage (fraction of the expected length with inliers),
         min_snr (the response along the refit over the null lines beside it, in noise
@@ -296,6 +302,7 @@ class TrackerConfig:
     hough_max_direction_deg: float = 15.0
     hough_ellipse_sigmas: float = 3.0
     line_prior_until_accepted: bool = True
+    arc_prior_until_accepted: bool = True
     smooth_mm: float = 0.35
     background_gap_mm: float = 1.0
     noise_factor: float = 3.0
@@ -1035,6 +1042,7 @@ class NeedleTracker:
             (shape.kappa - k_half, shape.kappa + k_half),
             k_step,
             ellipse=ellipse,
+            prior_weight=c.arc_prior_until_accepted and not self._accepted_any,
         )
         return None if peak is None else peak.shape
 
