@@ -414,6 +414,7 @@ def hough_tangent_arcs(
         if not ((col >= 1) & (col <= n_k)).any():
             return None
     acc = np.ascontiguousarray(acc)
+    peak_at = None  # the maximum's bin, unless the prior chooses where to climb from
     if ellipse is not None:
         centre, cov, d2_max = ellipse
         a = inverse_3x3(cov)
@@ -432,16 +433,8 @@ def hough_tangent_arcs(
             return None
         if prior_weight:
             start = np.unravel_index(int((acc * np.exp(-0.5 * d2)).argmax()), acc.shape)
-            _, (ie, ip, ik), v = _peak_refined(acc, _climb(acc, start))
-            return ArcPeak(
-                ArcShape(
-                    float(e_range[0] + ie * e_step),
-                    float(phi_range[0] + ip * phi_step),
-                    float(kappa_range[0] + ik * kappa_step),
-                ),
-                v,
-            )
-    _, (ie, ip, ik), v = _peak_refined(acc)
+            peak_at = _climb(acc, start)
+    _, (ie, ip, ik), v = _peak_refined(acc, peak_at)
     return ArcPeak(
         ArcShape(
             float(e_range[0] + ie * e_step),

@@ -243,7 +243,7 @@ class TrackerConfig:
         moving_end_veto (on): before the confirmation, static ends that agree and
         advance do not confirm the image end while a moving end kept from the last
         reinit_end_window frames lies more than end_confirm_mm from them (see
-        :meth:`NeedleTracker._moving_disagree`). Realistic straight seed 14 of a
+        :meth:`NeedleTracker._static_confirmation_refused`). Realistic straight seed 14 of a
         60-frame simulation confirmed a dark structure 3.4 mm beyond the tip at frame
         17 (its edge crept 1.3 mm while the robot advanced 2.0) against a moving end
         1.3 mm short of the robot's depth, and kept the 4 mm error for 40 frames.
@@ -1526,18 +1526,26 @@ class NeedleTracker:
         fused = fuse_tip(kin_arc, kin_var, s_kin + z, c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
 
-    def _moving_disagree(self, group) -> bool:
-        """Whether a moving end kept from the last ``reinit_end_window`` frames lies more
-        than ``end_confirm_mm`` from the static ``group`` about to confirm the image end.
+    def _static_confirmation_refused(self, group, img_var: float) -> bool:
+        """Whether the static ``group`` (pending (frame, z, ...) ends that agree and
+        advance) must not confirm the image end, ``img_var`` being the end's variance.
 
-        ``group``: pending (frame, z, ...) ends that agree and advance. A dark structure
-        just beyond the tip creeps forward as the void reaches into it, so its static
-        edge can pass the advance test; a moving end is the far edge of what darkened
-        since an earlier frame, which such a structure does not make.
+        ``moving_end_veto``: a moving end kept from the last ``reinit_end_window``
+        frames lies more than ``end_confirm_mm`` from the group. A dark structure just
+        beyond the tip creeps forward as the void reaches into it, so its static edge
+        can pass the advance test; a moving end is the far edge of what darkened since
+        an earlier frame, which such a structure does not make.
+        ``static_confirm_chi2``: static ends alone confirm only an offset the robot's
+        depth makes likely.
         """
-        z_group = float(np.median([e[1] for e in group]))
-        tolerance = self.config.end_confirm_mm
-        return any(e[4] and abs(e[1] - z_group) > tolerance for e in self._end_pending)
+        c = self.config
+        z = float(np.median([e[1] for e in group]))
+        if c.moving_end_veto and any(
+            e[4] and abs(e[1] - z) > c.end_confirm_mm for e in self._end_pending
+        ):
+            return True
+        var = c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
+        return c.static_confirm_chi2 > 0 and z * z > c.static_confirm_chi2 * var
 
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
         """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
@@ -1573,14 +1581,8 @@ class NeedleTracker:
                 group = _agree_and_advance(moved, c.confirm_moved_end_after, c.end_confirm_mm)
             if group is None:
                 group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
-                if group is not None and c.moving_end_veto and self._moving_disagree(group):
+                if group is not None and self._static_confirmation_refused(group, img_var):
                     group = None
-                if group is not None and c.static_confirm_chi2 > 0:
-                    # static ends alone confirm only an offset the robot makes likely
-                    zg = float(np.median([e[1] for e in group]))
-                    var = c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
-                    if zg * zg > c.static_confirm_chi2 * var:
-                        group = None
             if group is None or group[-1][0] != self._frames:
                 tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
                 return tentative or (kin_arc, TipSource.KINEMATICS)
