@@ -70,11 +70,7 @@ def check_output_path(out: Path, what: str, sequence_folder: str | Path | None =
     input of the sequence (its kinematics.json, truth.json or a file in frames/)."""
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; give the {what} file to write")
-    parent = next((p for p in out.absolute().parents if p.exists()), None)
-    if parent is not None and not parent.is_dir():
-        raise InputError(f"{out}: cannot write the {what}: {parent} is not a folder")
-    if parent is not None and not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{out}: cannot write the {what}: {parent} is not writable")
+    _check_can_create(out, what, out.absolute().parent)
     if out.exists() and not os.access(out, os.W_OK):
         raise InputError(f"{out}: cannot write the {what}: the file is read-only")
     if sequence_folder is not None:
@@ -86,6 +82,16 @@ def check_output_path(out: Path, what: str, sequence_folder: str | Path | None =
                 f"{out}: is an input of the sequence {sequence_folder}; "
                 f"choose another file for the {what}"
             )
+
+
+def _check_can_create(out: Path, what: str, folder: Path) -> None:
+    """Refuse ``out`` when the nearest existing one of ``folder`` and its parents, where
+    ``out`` would be created, is not a writable folder."""
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise InputError(f"{out}: cannot write the {what}: {existing} is not a folder")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"{out}: cannot write the {what}: {existing} is not writable")
 
 
 # ------------------------------------------------------------------- simulate
@@ -221,11 +227,7 @@ def run_simulate(args) -> int:
         raise InputError(f"{out}: is a file; OUT_DIR names the sequence folder to write")
     if out.exists() and (out / "frames").exists() and any((out / "frames").iterdir()):
         raise InputError(f"{out}: already holds a sequence (frames/ is not empty)")
-    existing = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
-    if not existing.is_dir():
-        raise InputError(f"{out}: cannot write the sequence: {existing} is not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise InputError(f"{out}: cannot write the sequence: {existing} is not writable")
+    _check_can_create(out, "sequence", out.absolute())
     cfg = simulation_config_from_args(args)
     seq = simulate_sequence(cfg)
     try:
