@@ -37,8 +37,17 @@ calibration. The JSON also has the mean along-needle error over every visible fr
 the void's end is confirmed, with the robot's own depth error. The uncalibrated columns are the first
 run's, unchanged in meaning; the times are the uncalibrated run's.
 
+Sensitivity (``--simulate NAME=VALUE ...``): every configuration's simulation, and its
+calibration phantoms, with these :class:`~navapp.tracking.simulator.SimulationConfig`
+fields changed, e.g. ``--simulate void_tip_offset_mm=0.5`` (the void ending past the
+tip instead of 0.5 mm short) or ``--simulate depth_bias_mm=-1 depth_scale_error=-0.02``
+(a robot that reports too little depth instead of too much): the realistic defaults
+are one choice of signs, and a tracker tuned on them should say what the other
+choices cost. A field a configuration does not use (the robot's errors without
+``kinematic_errors``) changes nothing there.
+
 Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]
-[--calibration-seeds 1000]``; prints a markdown table per configuration with the mean
+[--calibration-seeds 1000] [--simulate NAME=VALUE ...]``; prints a markdown table per configuration with the mean
 over seeds and the targets, writes ``benchmarks/results/tracker_seeds.json``.
 """
 
@@ -50,10 +59,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
+from dataclasses import fields, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
@@ -171,6 +181,43 @@ def _time_cells(r: dict) -> str:
     )
 
 
+def parse_simulation_overrides(items: list[str]) -> dict:
+    """``["NAME=VALUE", ...]`` to SimulationConfig field values of the field's type;
+    ValueError naming the item when the field is unknown or the value does not parse."""
+    defaults = SimulationConfig()
+    # the seed, the length and the needle's kind have their own options or name the
+    # configuration itself
+    types = {
+        f.name: type(getattr(defaults, f.name))
+        for f in fields(SimulationConfig)
+        if f.name not in ("seed", "frames", "curved")
+    }
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in types:
+            known = ", ".join(sorted(types))
+            raise ValueError(f"--simulate {item!r}: expected NAME=VALUE with NAME one of {known}")
+        kind = types[name]
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                value = text.lower() in ("true", "1")
+            elif kind in (int, float):
+                value = kind(text)
+                if kind is float and not math.isfinite(value):
+                    raise ValueError(text)
+            else:
+                raise ValueError(f"field of type {kind.__name__}")
+        except ValueError:
+            raise ValueError(
+                f"--simulate {item!r}: {text!r} is not a valid {kind.__name__} for {name}"
+            ) from None
+        out[name] = value
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
@@ -196,8 +243,20 @@ def main(argv: list[str] | None = None) -> int:
         default=220,
         help="frames of each calibration sequence (220)",
     )
+    ap.add_argument(
+        "--simulate",
+        nargs="+",
+        default=[],
+        metavar="NAME=VALUE",
+        help="SimulationConfig fields changed in every configuration and its calibration "
+        "phantoms (a sensitivity run), e.g. void_tip_offset_mm=0.5",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tracker_seeds.json"))
     args = ap.parse_args(argv)
+    try:
+        overrides = parse_simulation_overrides(args.simulate)
+    except ValueError as exc:
+        ap.error(str(exc))
     shared = sorted(set(args.calibration_seeds) & set(args.seeds))
     if shared:
         ap.error(f"calibration seeds {shared} are also test seeds")
@@ -213,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": args.seeds,
         "calibration_seeds": args.calibration_seeds,
         "calibration_frames": args.calibration_frames,
+        "simulation_overrides": overrides,
         "configurations": {},
     }
     tables = []
@@ -220,6 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, base, rmse_max, ms_max in CONFIGURATIONS:
             if args.only and name not in args.only:
                 continue
+            base = replace(base, **overrides)
             with_peer = not base.curved and not args.no_peer
             calibration = calibrated = refused = None
             if base.any_realism:

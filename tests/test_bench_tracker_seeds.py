@@ -30,3 +30,47 @@ def test_seed_benchmark_refuses_a_calibration_seed_that_is_a_test_seed(capsys, l
         bench_tracker_seeds.main(["--seeds", "0", "1000", "--calibration-seeds", "1000"])
     assert exc.value.code == 2
     assert "also test seeds" in capsys.readouterr().err
+
+
+def test_simulation_overrides_parse_to_the_fields_types(load_benchmark):
+    parse = load_benchmark("bench_tracker_seeds").parse_simulation_overrides
+    got = parse(["void_tip_offset_mm=0.5", "gap_count=2", "distractors=false"])
+    assert got == {"void_tip_offset_mm": 0.5, "gap_count": 2, "distractors": False}
+    assert isinstance(got["gap_count"], int)
+    for bad, words in [
+        ("void_tip_offset_mm", "NAME=VALUE"),
+        ("no_such_field=1", "NAME=VALUE"),
+        ("seed=3", "NAME=VALUE"),  # --seeds says which
+        ("void_tip_offset_mm=short", "'short' is not a valid float"),
+        ("void_tip_offset_mm=nan", "is not a valid float"),
+        ("gap_count=2.5", "is not a valid int"),
+        ("gaps=maybe", "is not a valid bool"),
+    ]:
+        with pytest.raises(ValueError, match=words):
+            parse([bad])
+
+
+def test_seed_benchmark_refuses_an_unknown_simulation_field(capsys, load_benchmark):
+    bench_tracker_seeds = load_benchmark("bench_tracker_seeds")
+    with pytest.raises(SystemExit) as exc:
+        bench_tracker_seeds.main(["--seeds", "0", "--simulate", "void_offset=1"])
+    assert exc.value.code == 2
+    assert "void_offset" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulation_overrides_reach_the_test_seeds_and_the_calibration_phantom(
+    tmp_path, load_benchmark
+):
+    # a void that ends 1.5 mm past the tip (the default realistic one ends 0.5 mm
+    # short): the phantom's calibration must see it, so the overrides reached it
+    bench_tracker_seeds = load_benchmark("bench_tracker_seeds")
+    out = tmp_path / "seeds.json"
+    args = ["--seeds", "0", "--frames", "20", "--only", "realistic straight", "--no-peer"]
+    args += ["--calibration-frames", "120", "--out", str(out)]
+    args += ["--simulate", "void_tip_offset_mm=1.5"]
+    assert bench_tracker_seeds.main(args) == 0
+    data = json.loads(out.read_text())
+    assert data["simulation_overrides"] == {"void_tip_offset_mm": 1.5}
+    entry = data["configurations"]["realistic straight"]
+    assert entry["calibration"]["void_tip_offset_mm"] > 0.8
