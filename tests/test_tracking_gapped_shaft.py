@@ -70,7 +70,7 @@ def _tracker(config: TrackerConfig, z: float) -> NeedleTracker:
     tracker.step(sim.frames[0])
     tracker._frames = 9
     tracker._end_pending = [
-        (4 + k, z, 33.5 + 0.4 * k + z, 33.5 + 0.4 * k, False, 12.0) for k in range(5)
+        (4 + k, z, 33.5 + 0.4 * k + z, 33.5 + 0.4 * k, False, 12.0, 0.16) for k in range(5)
     ]
     return tracker
 

@@ -22,10 +22,12 @@ from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tip import ArtifactEnd
 from navapp.tracking.tracker import TrackerConfig
 
-#: (frame, z, end arc, robot arc, moved, contrast): a structure's edge ~3.5 mm beyond the
-#: robot's depth, creeping 0.7 mm per mm of insertion (the advance test wants 0.6)
+#: (frame, z, end arc, robot arc, moved, contrast, end variance): a structure's edge
+#: ~3.5 mm beyond the robot's depth, creeping 0.7 mm per mm of insertion (the advance
+#: test wants 0.6)
 CREEPING = [
-    (4 + k, 3.5 - 0.3 * k, 37.0 + 0.7 * 0.4 * k, 33.5 + 0.4 * k, False, 12.0) for k in range(5)
+    (4 + k, 3.5 - 0.3 * k, 37.0 + 0.7 * 0.4 * k, 33.5 + 0.4 * k, False, 12.0, 0.16)
+    for k in range(5)
 ]
 
 
@@ -53,7 +55,7 @@ def _sixth_end(tracker: NeedleTracker):
 
 
 def test_a_disagreeing_moving_end_vetoes_the_static_confirmation():
-    moving = (6, -1.3, 32.9, 34.2, True, 6.0)
+    moving = (6, -1.3, 32.9, 34.2, True, 6.0, 0.16)
     vetoed = _tracker(TrackerConfig(), [*CREEPING, moving])
     arc, _source = _sixth_end(vetoed)
     assert not vetoed._end_confirmed
@@ -69,7 +71,7 @@ def test_a_disagreeing_moving_end_vetoes_the_static_confirmation():
 
 
 def test_an_agreeing_moving_end_does_not_veto():
-    agreeing = (6, 2.9, 37.1, 34.2, True, 6.0)
+    agreeing = (6, 2.9, 37.1, 34.2, True, 6.0, 0.16)
     tracker = _tracker(TrackerConfig(), [*CREEPING, agreeing])
     _sixth_end(tracker)
     assert tracker._end_confirmed

@@ -354,6 +354,7 @@ class TrackerConfig:
     static_end_without_motion: bool = True
     tentative_sigma_mm: float = 1.0
     tentative_memory: bool = True
+    tentative_chi2: float = 3.841
     tentative_when_predicted: bool = True
     strong_end_contrast: float = 50.0
     tip_band_follows_detection: bool = True
@@ -450,7 +451,8 @@ class NeedleTracker:
         self._accepted_any = False  # a detection has entered the filter
         self._frames = 0
         self._end_confirmed = False
-        # (frame, z mm, image end arc mm, robot arc mm, moved, contrast) before the confirmation
+        # (frame, z mm, image end arc mm, robot arc mm, moved, contrast, end variance mm^2)
+        # before the confirmation
         self._end_pending: list[tuple] = []
         # (frame, z mm) of the newest tentative offset from agreeing moving ends
         self._tentative_last: tuple[int, float] | None = None
@@ -1507,6 +1509,15 @@ class NeedleTracker:
         recent = [e for e in self._end_pending if e[0] >= first]
         strong = c.strong_end_contrast
         kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
+        if kept and c.tentative_chi2 > 0:
+            # an offset the robot's depth makes unlikely waits for the confirmation, as
+            # for static ends (static_confirm_chi2)
+            z_kept = _median_of_floats([e[1] for e in kept])
+            img_var = _median_of_floats([e[6] for e in kept])
+            if z_kept * z_kept > c.tentative_chi2 * (
+                c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
+            ):
+                kept = []
         if not kept:
             last = self._tentative_last
             if last is None or not c.tentative_memory:
@@ -1573,7 +1584,9 @@ class NeedleTracker:
             self._end_pending = [
                 e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
             ]
-            self._end_pending.append((self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast))
+            self._end_pending.append(
+                (self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast, img_var)
+            )
             group = None
             if end.moved and c.confirm_moved_end_after < c.confirm_end_after:
                 # ends the motion confirmed: no structure that stands still made them
