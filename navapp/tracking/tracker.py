@@ -199,6 +199,19 @@ class TrackerConfig:
         robot's depth (0.6-1.5 mm too deep), 0.591 -> 0.546 mm over the run; realistic
         straight seed 19 of a 60-frame simulation, before line_score_quantile, 1.976 ->
         1.808 mm.
+        tentative_chi2 (3.841, the 95 % point of chi-square with one degree of
+        freedom; 0 = off): those ends pull the tip only when their offset from the
+        robot's depth lies within the robot's 95 % interval (sigma_depth_mm, the
+        ends' variance and depth_noise_mm), as static_confirm_chi2 asks of static
+        confirmations; farther ones wait for the confirmation, and the newest
+        tentative offset let through still stands. Unconfirmed evidence cannot then
+        take the tip further from the robot than the robot's own error. With a robot
+        that reports too little depth (--simulate depth_bias_mm=-1 depth_scale_error=-0.02),
+        realistic curved seed 12 saw one moving end 4.3 mm short of the robot's depth
+        (6.5 mm short of the tip) at frame 13, never again, and it held the tip ~6 mm
+        short for 25 frames: 2.12 -> 0.85 mm (seed 10 2.04 -> 1.14). The cost is a
+        real end beyond the interval waiting a frame or more: realistic straight seed
+        1, 0.564 -> 0.619 mm (one frame 3.7 mm off instead of 0.3).
         tentative_when_predicted (on): a frame without a trustworthy detection
         (``predicted``) before the confirmation reports the same tentative tip as a
         tracked one would (the ends kept are evidence of the depth offset, not of this
