@@ -47,8 +47,9 @@ choices cost. A field a configuration does not use (the robot's errors without
 ``kinematic_errors``) changes nothing there.
 
 Usage: ``python benchmarks/bench_tracker_seeds.py [--seeds 0 1 2 3 4] [--frames N]
-[--calibration-seeds 1000] [--simulate NAME=VALUE ...]``; prints a markdown table per configuration with the mean
-over seeds and the targets, writes ``benchmarks/results/tracker_seeds.json``.
+[--calibration-seeds 1000] [--simulate NAME=VALUE ...]``; prints a markdown table per
+configuration with the mean over seeds and the targets, writes
+``benchmarks/results/tracker_seeds.json``.
 """
 
 from __future__ import annotations

@@ -1527,9 +1527,7 @@ class NeedleTracker:
             # for static ends (static_confirm_chi2)
             z_kept = _median_of_floats([e[1] for e in kept])
             img_var = _median_of_floats([e[6] for e in kept])
-            if z_kept * z_kept > c.tentative_chi2 * (
-                c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
-            ):
+            if self._beyond_robot(z_kept, img_var, c.tentative_chi2):
                 kept = []
         if not kept:
             last = self._tentative_last
@@ -1568,8 +1566,14 @@ class NeedleTracker:
             e[4] and abs(e[1] - z) > c.end_confirm_mm for e in self._end_pending
         ):
             return True
-        var = c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2
-        return c.static_confirm_chi2 > 0 and z * z > c.static_confirm_chi2 * var
+        return c.static_confirm_chi2 > 0 and self._beyond_robot(z, img_var, c.static_confirm_chi2)
+
+    def _beyond_robot(self, z: float, img_var: float, chi2: float) -> bool:
+        """Whether an image end ``z`` mm from the robot's depth (variance ``img_var``
+        mm^2) lies outside the robot's ``chi2`` interval: its depth error
+        (``sigma_depth_mm``), the end's and the frame-to-frame depth noise."""
+        c = self.config
+        return z * z > chi2 * (c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2)
 
     def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
         """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
@@ -1589,7 +1593,7 @@ class NeedleTracker:
         img_var = end.sigma_mm**2
         z = img_arc - s_kin
         # never further from the robot's own depth than its uncertainty allows
-        if z * z > CHI2_999[1] * (c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2):
+        if self._beyond_robot(z, img_var, CHI2_999[1]):
             return kin_arc, TipSource.KINEMATICS
         if not self._end_confirmed:
             # the image end moves the tip only once several frames agree on it and it
