@@ -1522,12 +1522,12 @@ class NeedleTracker:
         recent = [e for e in self._end_pending if e[0] >= first]
         strong = c.strong_end_contrast
         kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
+        z = float(np.median([e[1] for e in kept])) if kept else 0.0  # the offset used
         if kept and c.tentative_chi2 > 0:
             # an offset the robot's depth makes unlikely waits for the confirmation, as
             # for static ends (static_confirm_chi2)
-            z_kept = _median_of_floats([e[1] for e in kept])
             img_var = _median_of_floats([e[6] for e in kept])
-            if self._beyond_robot(z_kept, img_var, c.tentative_chi2):
+            if self._beyond_robot(z, img_var, c.tentative_chi2):
                 kept = []
         if not kept:
             last = self._tentative_last
@@ -1543,7 +1543,6 @@ class NeedleTracker:
         zs = [e[1] for e in (recent if any(not e[4] for e in kept) else kept)]
         if max(zs) - min(zs) > c.end_confirm_mm:
             return None
-        z = float(np.median([e[1] for e in kept]))
         self._tentative_last = (self._frames, z)
         fused = fuse_tip(kin_arc, kin_var, s_kin + z, c.tentative_sigma_mm**2)
         return fused.arc_mm, fused.source
