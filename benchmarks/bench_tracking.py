@@ -101,7 +101,9 @@ def run_interleaved(trackers, frames):
 
 
 def accuracy_scores(report) -> dict:
-    """Tip error (mm, visible frames) and status counts of an ``EvaluationReport``."""
+    """Tip error (mm, visible frames), status counts, the robot alone's tip RMSE and the
+    confident errors (frames reported tracked more than 2 mm off, longest run) of an
+    ``EvaluationReport``."""
     return {
         "tip_rmse_mm": report.tip_rmse_mm,
         "tip_p95_mm": report.tip_p95_mm,
@@ -110,6 +112,9 @@ def accuracy_scores(report) -> dict:
         "invisible_frames": report.invisible_frames,
         "invisible_tracked": report.invisible_tracked,
         "visible_lost": report.visible_lost,
+        "robot_tip_rmse_mm": report.robot_tip_rmse_mm,
+        "confident_error_frames": report.confident_error_frames,
+        "confident_error_longest": report.confident_error_longest,
     }
 
 

@@ -216,3 +216,60 @@ def test_overlays_show_prediction_detection_and_estimate(curved, tmp_path):
     assert [p.name for p in written] == ["overlay_0003.png", "overlay_0008.png"]
     for p in written:
         assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 20000
+
+
+@pytest.fixture(scope="module")
+def depth_biased(tmp_path_factory):
+    """A straight sequence whose robot reports its depth 1.5 mm too long, nothing else."""
+    cfg = SimulationConfig(
+        frames=12,
+        seed=4,
+        kinematic_errors=True,
+        entry_error_mm=0.0,
+        direction_error_deg=0.0,
+        depth_bias_mm=1.5,
+        depth_scale_error=0.0,
+        depth_noise_mm=0.0,
+    )
+    sim = simulate_sequence(cfg)
+    return sim, TrackingSequence.open(sim.write(tmp_path_factory.mktemp("biased") / "seq"))
+
+
+def test_confident_errors_count_tracked_frames_over_2_mm_and_their_longest_run(depth_biased):
+    sim, seq = depth_biased
+    wrong = {3, 4, 5, 6, 9, 11}  # instances 1-based; 11 is only predicted
+    results = []
+    for r in _results_from_truth(sim, seq, 0.5):
+        if r.instance in wrong:
+            g = sim.frames[0].geometry
+            tip = r.tip_lps + 2.5 * g.row_direction  # 3.0 mm off in all
+            status = TrackStatus.PREDICTED if r.instance == 11 else r.status
+            r = _moved(r, tip, status, g)
+        results.append(r)
+    report = evaluate(seq, results)
+    assert report.confident_error_frames == 5
+    assert report.confident_error_longest == 4
+    assert report.tip_max_mm == pytest.approx(3.0)
+    # the robot alone is off by exactly its depth bias, along the needle
+    assert report.robot_tip_rmse_mm == pytest.approx(1.5, abs=1e-6)
+    assert all(f.robot_tip_error_mm == pytest.approx(1.5, abs=1e-6) for f in report.frames)
+    text = format_report(report)
+    assert "more than 2 mm off: 5 (longest run 4)" in text
+    assert "the robot alone" in text and "RMSE 1.500 mm" in text
+    d = report.to_dict()
+    assert d["confident_error_frames"] == 5 and d["robot_tip_rmse_mm"] == pytest.approx(1.5)
+
+
+def _moved(result, tip, status, geometry):
+    """``result`` with its tip at ``tip`` (LPS mm) and ``status``."""
+    from dataclasses import replace
+
+    return replace(
+        result, status=status, tip_lps=tip, tip_pixel=geometry.patient_to_pixel(tip)[0][0]
+    )
+
+
+def test_no_confident_error_when_every_tip_is_close(straight):
+    sim, seq = straight
+    report = evaluate(seq, _results_from_truth(sim, seq, 1.9))
+    assert report.confident_error_frames == 0 and report.confident_error_longest == 0

@@ -15,6 +15,13 @@ What is measured (:func:`evaluate`):
   curvature, else a geometric least-squares circle (a, b, r). Errors are in pixels
   (and mm via the pixel spacing) and degrees; theta is compared modulo 180 degrees
   with rho's sign flipped accordingly;
+- confident errors: visible frames reported ``tracked`` whose tip is more than
+  :data:`CONFIDENT_ERROR_MM` from the truth, their count and the longest run of
+  consecutive ones (a run is broken by any other frame); the dangerous failure, since
+  a user trusts a ``tracked`` tip;
+- the robot alone: the tip error of the kinematics at the robot's reported depth
+  (:func:`~navapp.tracking.prior.needle_points_lps`) over the same frames, the baseline
+  the images must improve on;
 - counts per status and the median time per frame.
 
 :func:`write_plots` draws the thesis' figures with matplotlib's Agg backend:
@@ -34,6 +41,7 @@ import numpy as np
 from navapp.errors import InputError
 from navapp.geometry import PlaneGeometry
 from navapp.sequence import ResultRow, TrackingSequence, read_frame_geometry
+from navapp.tracking.prior import needle_points_lps
 from navapp.tracking.result import NeedleModel, TrackResult
 
 __all__ = [
@@ -54,6 +62,11 @@ __all__ = [
 
 LINE_PARAMS = ("rho_px", "theta_deg")
 ARC_PARAMS = ("a_px", "b_px", "r_px")
+
+#: A visible frame reported ``tracked`` with a tip further than this (mm) from the truth
+#: is a confident error: the tracker vouches for a tip that is wrong by more than a
+#: typical biopsy target's radius.
+CONFIDENT_ERROR_MM = 2.0
 
 
 # ------------------------------------------------------------------ model fits
@@ -194,6 +207,7 @@ class FrameEvaluation:
     filter_error: tuple[float, ...] | None
     detection_tip_error_px: tuple[float, float] | None = None
     tip_along_mm: float | None = None  # signed, along the true tangent (> 0: past the tip)
+    robot_tip_error_mm: float | None = None  # the kinematics alone at the robot's depth
 
 
 @dataclass(frozen=True)
@@ -245,6 +259,10 @@ class EvaluationReport:
     visible_lost: int
     median_time_ms: float | None
     parameters: tuple[ParameterSummary, ...]
+    robot_tip_rmse_mm: float | None = None
+    confident_error_frames: int = 0
+    confident_error_longest: int = 0
+    confident_error_mm: float = CONFIDENT_ERROR_MM
 
     def to_dict(self) -> dict:
         return {
@@ -264,6 +282,10 @@ class EvaluationReport:
             "invisible_tracked": self.invisible_tracked,
             "visible_lost": self.visible_lost,
             "median_time_ms": self.median_time_ms,
+            "robot_tip_rmse_mm": self.robot_tip_rmse_mm,
+            "confident_error_mm": self.confident_error_mm,
+            "confident_error_frames": self.confident_error_frames,
+            "confident_error_longest": self.confident_error_longest,
             "parameters": [p.to_dict() for p in self.parameters],
             "frames": [
                 {
@@ -274,6 +296,7 @@ class EvaluationReport:
                     "time_ms": f.time_ms,
                     "tip_error_mm": f.tip_error_mm,
                     "tip_along_mm": f.tip_along_mm,
+                    "robot_tip_error_mm": f.robot_tip_error_mm,
                     "tip_error_px": None if f.tip_error_px is None else list(f.tip_error_px),
                     "detection_error": (
                         None if f.detection_error is None else list(f.detection_error)
@@ -333,7 +356,7 @@ def evaluate(
         time_ms = float(r.time_ms) if r is not None else float("nan")
         depth = sequence.kinematics.depth_at(inst)
         tip_lps = None if r is None else getattr(r, "tip_lps", None)
-        tip_err = tip_px = det_tip_px = tip_along = None
+        tip_err = tip_px = det_tip_px = tip_along = robot_err = None
         det_tip = getattr(r, "detection_tip_pixel", None) if r is not None else None
         if tf is not None and det_tip is not None:
             true_px = g.patient_to_pixel(tf.tip)[0][0]
@@ -342,6 +365,8 @@ def evaluate(
             delta = np.asarray(tip_lps, dtype=np.float64) - tf.tip
             tip_err = float(np.linalg.norm(delta))
             tip_along = float(delta @ tf.direction)
+            robot_tip = needle_points_lps(sequence.kinematics, [depth])[0]
+            robot_err = float(np.linalg.norm(robot_tip - tf.tip))
             tip_pixel = getattr(r, "tip_pixel", None)
             if tip_pixel is not None:
                 if spacing is None:
@@ -371,6 +396,7 @@ def evaluate(
                 filt_err,
                 det_tip_px,
                 tip_along,
+                robot_err,
             )
         )
     if spacing is None:
@@ -390,6 +416,20 @@ def evaluate(
             if f.visible and f.tip_along_mm is not None
         ]
     )
+    robot_errors = [
+        f.robot_tip_error_mm for f in evaluations if f.visible and f.robot_tip_error_mm is not None
+    ]
+    confident = [
+        f.visible
+        and f.status == "tracked"
+        and f.tip_error_mm is not None
+        and f.tip_error_mm > CONFIDENT_ERROR_MM
+        for f in evaluations
+    ]
+    longest = run = 0
+    for wrong in confident:
+        run = run + 1 if wrong else 0
+        longest = max(longest, run)
     counts = {s: 0 for s in ("tracked", "predicted", "lost")}
     for f in evaluations:
         counts[f.status] = counts.get(f.status, 0) + 1
@@ -427,6 +467,9 @@ def evaluate(
         visible_lost=sum(f.visible and f.status == "lost" for f in evaluations),
         median_time_ms=float(np.median(times)) if times else None,
         parameters=tuple(params),
+        robot_tip_rmse_mm=_rms(robot_errors),
+        confident_error_frames=sum(confident),
+        confident_error_longest=longest,
     )
 
 
@@ -458,8 +501,12 @@ def format_report(report: EvaluationReport) -> str:
         f"max {_num(report.tip_max_mm)} mm",
         f"  along the needle: mean {_num(report.tip_along_mean_mm)} mm (> 0 past the tip), "
         f"RMS {_num(report.tip_along_rmse_mm)} mm; across: RMS {_num(report.tip_lateral_rmse_mm)} mm",
+        f"  the robot alone (kinematics at its reported depth), same frames: "
+        f"RMSE {_num(report.robot_tip_rmse_mm)} mm",
         f"status: tracked {c.get('tracked', 0)}, predicted {c.get('predicted', 0)}, "
         f"lost {c.get('lost', 0)}; visible frames lost {report.visible_lost}",
+        f"frames reported tracked more than {report.confident_error_mm:g} mm off: "
+        f"{report.confident_error_frames} (longest run {report.confident_error_longest})",
         f"frames without a visible needle reported tracked: {report.invisible_tracked} "
         f"of {report.invisible_frames}",
         f"median time per frame: {_num(report.median_time_ms)} ms",
