@@ -100,6 +100,20 @@ def summarise_cell(rows: list[dict], target_mm: float, run_frames: int) -> dict:
     }
 
 
+class _InProcess:
+    """``Pool``'s ``imap`` in this process (``--jobs 1``)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @staticmethod
+    def imap(function, items):
+        return map(function, items)
+
+
 def _f(v, fmt=".3f"):
     return "n/a" if v is None else format(v, fmt)
 
@@ -157,8 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                         )
                         folder = Path(tmp) / f"{name.replace(' ', '_')}_{bias:+g}_{scale:+g}_{seed}"
                         jobs.append((name, cfg, str(folder)))
-        with Pool(args.jobs) as pool:
-            rows = []
+        rows = []
+        with Pool(args.jobs) if args.jobs > 1 else _InProcess() as pool:
             for i, row in enumerate(pool.imap(_run, jobs), 1):
                 rows.append(row)
                 if i % 10 == 0 or i == len(jobs):
