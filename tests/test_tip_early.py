@@ -36,7 +36,7 @@ def test_first_frame_end_is_seen_and_strong_static_ends_pull_the_tip():
     # 88-116 noise units high
     assert max(abs(a) for a in on) < 0.7
     assert len(tracker._end_pending) == 4
-    assert min(e[5] for e in tracker._end_pending) > 50.0
+    assert min(e.contrast for e in tracker._end_pending) > 50.0
     narrow, tracker = _along(sim, TrackerConfig(tip_band_follows_detection=False), 4)
     # measured: frame 1 2.89 mm (its profile all masked: no end), then as above
     assert narrow[0] > 2.5

@@ -20,7 +20,7 @@ import numpy as np
 from navapp.tracking import NeedleTracker, TrackStatus
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tip import ArtifactEnd
-from navapp.tracking.tracker import TrackerConfig
+from navapp.tracking.tracker import EndObservation, TrackerConfig
 
 
 @lru_cache(maxsize=4)
@@ -70,7 +70,8 @@ def _tracker(config: TrackerConfig, z: float) -> NeedleTracker:
     tracker.step(sim.frames[0])
     tracker._frames = 9
     tracker._end_pending = [
-        (4 + k, z, 33.5 + 0.4 * k + z, 33.5 + 0.4 * k, False, 12.0, 0.16) for k in range(5)
+        EndObservation(4 + k, z, 33.5 + 0.4 * k + z, 33.5 + 0.4 * k, False, 12.0, 0.16)
+        for k in range(5)
     ]
     return tracker
 

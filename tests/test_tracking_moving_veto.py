@@ -20,7 +20,7 @@ from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tip import ArtifactEnd
-from navapp.tracking.tracker import TrackerConfig
+from navapp.tracking.tracker import EndObservation, TrackerConfig
 
 #: (frame, z, end arc, robot arc, moved, contrast, end variance): a structure's edge
 #: ~3.5 mm beyond the robot's depth, creeping 0.7 mm per mm of insertion (the advance
@@ -43,7 +43,7 @@ def _tracker(config: TrackerConfig, pending) -> NeedleTracker:
     tracker.step(sim.frames[0])
     assert not tracker._end_confirmed
     tracker._frames = 9
-    tracker._end_pending = list(pending)
+    tracker._end_pending = [EndObservation(*e) for e in pending]
     return tracker
 
 

@@ -17,15 +17,15 @@ import pytest
 from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
-from navapp.tracking.tracker import TrackerConfig
+from navapp.tracking.tracker import EndObservation, TrackerConfig
 
 
 def _tracker(config: TrackerConfig, pending) -> NeedleTracker:
-    """A tracker at frame 10 with ``pending`` (frame, z, end arc, robot arc, moved,
-    contrast, end variance) ends."""
+    """A tracker at frame 10 with ``pending`` ends, each the fields of an
+    :class:`EndObservation` (frame, z, end arc, robot arc, moved, contrast, variance)."""
     tracker = NeedleTracker(simulate_sequence(SimulationConfig(frames=2)).kinematics, config)
     tracker._frames = 10
-    tracker._end_pending = list(pending)
+    tracker._end_pending = [EndObservation(*e) for e in pending]
     return tracker
 
 
@@ -64,7 +64,7 @@ def test_the_newest_tentative_offset_outlives_its_window():
     tracker._tentative_tip(40.6, 4.09, 40.6)
     # 20 frames on, the ends have left the reinit_end_window (12 frames)
     tracker._frames = 30
-    tracker._end_pending = [e for e in tracker._end_pending if e[0] >= 30 - 12]
+    tracker._end_pending = [e for e in tracker._end_pending if e.frame >= 30 - 12]
     tip = tracker._tentative_tip(48.0, 4.09, 48.0)
     # the offset -2.2 at sd 1.0, grown by q_depth_mm (0.05) per frame for 20 frames
     var = 1.0 + 20 * 0.05**2
@@ -78,8 +78,8 @@ def test_the_newest_tentative_offset_outlives_its_window():
     assert forgetful._tentative_tip(48.0, 4.09, 48.0) is None
     # ends that disagree now still leave the robot's depth alone
     tracker._end_pending = [
-        (29, -2.0, 46.0, 48.0, True, 6.0, 0.16),
-        (30, 0.5, 48.5, 48.0, True, 6.0, 0.16),
+        EndObservation(29, -2.0, 46.0, 48.0, True, 6.0, 0.16),
+        EndObservation(30, 0.5, 48.5, 48.0, True, 6.0, 0.16),
     ]
     assert tracker._tentative_tip(48.0, 4.09, 48.0) is None
 
@@ -156,7 +156,7 @@ def test_an_offset_the_robot_rules_out_waits_for_the_confirmation():
     # the newest tentative offset the gate let through still stands (tentative_memory)
     tracker = _tracker(TrackerConfig(), [(8, -2.0, 38.6, 40.6, True, 6.0, 0.16)])
     tracker._tentative_tip(40.6, 4.09, 40.6)
-    tracker._end_pending.append((10, -4.3, 36.3, 40.6, True, 6.0, 0.16))
+    tracker._end_pending.append(EndObservation(10, -4.3, 36.3, 40.6, True, 6.0, 0.16))
     tracker._end_pending.pop(0)
     assert tracker._tentative_tip(40.6, 4.09, 40.6)[0] == pytest.approx(
         40.6 - 4.09 / (4.09 + 1.0) * 2.0

@@ -28,11 +28,11 @@ def _run(sim, config: TrackerConfig) -> tuple[int | None, int, float, int]:
         r = tracker.step(frame)
         if confirmed is None and tracker._end_confirmed:
             confirmed = frame.instance
-            moved = sum(bool(e[4]) for e in tracker._end_pending)
+            moved = sum(bool(e.moved) for e in tracker._end_pending)
         if frame.instance >= 10:
             errors.append(float(np.linalg.norm(r.tip_lps - truth.tip)))
     rmse = float(np.sqrt(np.mean(np.square(errors))))
-    return confirmed, moved, rmse, max((e[0] for e in tracker._end_pending), default=0)
+    return confirmed, moved, rmse, max((e.frame for e in tracker._end_pending), default=0)
 
 
 @pytest.mark.parametrize(

@@ -51,6 +51,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -103,6 +104,25 @@ _NAN = float("nan")
 _NAN64 = np.float64("nan")  # np.where(..., float32, _NAN64) is float64
 # added to every detection's covariance (e mm^2, phi rad^2, kappa mm^-2)
 _DETECTION_COVARIANCE_FLOOR = np.diag([0.05**2, math.radians(0.05) ** 2, 1e-6**2])
+
+
+class EndObservation(NamedTuple):
+    """One frame's artifact end, kept to confirm (or restart) the image's depth offset.
+
+    ``frame``: the tracker's frame count when seen; ``offset_mm``: the end's tip arc
+    length minus the robot's (z); ``end_arc_mm`` and ``robot_arc_mm``: the end's and
+    the robot's arc lengths (mm, along the model from the entry); ``moved``: the end
+    advanced with the needle since an earlier frame (a moving end); ``contrast``: its
+    step in noise units; ``variance_mm2``: the end's variance.
+    """
+
+    frame: int
+    offset_mm: float
+    end_arc_mm: float
+    robot_arc_mm: float
+    moved: bool = False
+    contrast: float = 0.0
+    variance_mm2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -466,10 +486,10 @@ class NeedleTracker:
         self._end_confirmed = False
         # (frame, z mm, image end arc mm, robot arc mm, moved, contrast, end variance mm^2)
         # before the confirmation
-        self._end_pending: list[tuple] = []
+        self._end_pending: list[EndObservation] = []
         # (frame, z mm) of the newest tentative offset from agreeing moving ends
         self._tentative_last: tuple[int, float] | None = None
-        self._end_rejected: list[tuple[int, float, float, float]] = []
+        self._end_rejected: list[EndObservation] = []
         self._rejected: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._last_depth: float | None = None
         # arc lengths (mm) of the void's proximal start seen so far (entry_start)
@@ -1519,14 +1539,14 @@ class NeedleTracker:
         if c.tentative_sigma_mm <= 0 or self._end_confirmed:
             return None
         first = self._frames - c.reinit_end_window
-        recent = [e for e in self._end_pending if e[0] >= first]
+        recent = [e for e in self._end_pending if e.frame >= first]
         strong = c.strong_end_contrast
-        kept = [e for e in recent if e[4] or (strong > 0 and e[5] >= strong)]
-        z = float(np.median([e[1] for e in kept])) if kept else 0.0  # the offset used
+        kept = [e for e in recent if e.moved or (strong > 0 and e.contrast >= strong)]
+        z = float(np.median([e.offset_mm for e in kept])) if kept else 0.0  # the offset used
         if kept and c.tentative_chi2 > 0:
             # an offset the robot's depth makes unlikely waits for the confirmation, as
             # for static ends (static_confirm_chi2)
-            img_var = _median_of_floats([e[6] for e in kept])
+            img_var = _median_of_floats([e.variance_mm2 for e in kept])
             if self._beyond_robot(z, img_var, c.tentative_chi2):
                 kept = []
         if not kept:
@@ -1540,7 +1560,7 @@ class NeedleTracker:
             return fused.arc_mm, fused.source
         # a strong static step alone cannot tell the void's end from a structure that
         # stands still: only when every end seen lately agrees with it
-        zs = [e[1] for e in (recent if any(not e[4] for e in kept) else kept)]
+        zs = [e.offset_mm for e in (recent if any(not e.moved for e in kept) else kept)]
         if max(zs) - min(zs) > c.end_confirm_mm:
             return None
         self._tentative_last = (self._frames, z)
@@ -1548,7 +1568,7 @@ class NeedleTracker:
         return fused.arc_mm, fused.source
 
     def _static_confirmation_refused(self, group, img_var: float) -> bool:
-        """Whether the static ``group`` (pending (frame, z, ...) ends that agree and
+        """Whether the static ``group`` (pending :class:`EndObservation` that agree and
         advance) must not confirm the image end, ``img_var`` being the end's variance.
 
         ``moving_end_veto``: a moving end kept from the last ``reinit_end_window``
@@ -1560,9 +1580,9 @@ class NeedleTracker:
         depth makes likely.
         """
         c = self.config
-        z = float(np.median([e[1] for e in group]))
+        z = float(np.median([e.offset_mm for e in group]))
         if c.moving_end_veto and any(
-            e[4] and abs(e[1] - z) > c.end_confirm_mm for e in self._end_pending
+            e.moved and abs(e.offset_mm - z) > c.end_confirm_mm for e in self._end_pending
         ):
             return True
         return c.static_confirm_chi2 > 0 and self._beyond_robot(z, img_var, c.static_confirm_chi2)
@@ -1598,24 +1618,24 @@ class NeedleTracker:
             # the image end moves the tip only once several frames agree on it and it
             # advances with the robot's depth (a dark structure beyond the tip does not)
             self._end_pending = [
-                e for e in self._end_pending if e[0] >= self._frames - c.reinit_end_window
+                e for e in self._end_pending if e.frame >= self._frames - c.reinit_end_window
             ]
             self._end_pending.append(
-                (self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast, img_var)
+                EndObservation(self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast, img_var)
             )
             group = None
             if end.moved and c.confirm_moved_end_after < c.confirm_end_after:
                 # ends the motion confirmed: no structure that stands still made them
-                moved = [e for e in self._end_pending if e[4]]
+                moved = [e for e in self._end_pending if e.moved]
                 group = _agree_and_advance(moved, c.confirm_moved_end_after, c.end_confirm_mm)
             if group is None:
                 group = _agree_and_advance(self._end_pending, c.confirm_end_after, c.end_confirm_mm)
                 if group is not None and self._static_confirmation_refused(group, img_var):
                     group = None
-            if group is None or group[-1][0] != self._frames:
+            if group is None or group[-1].frame != self._frames:
                 tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
                 return tentative or (kin_arc, TipSource.KINEMATICS)
-            z = float(np.median([e[1] for e in group]))
+            z = float(np.median([e.offset_mm for e in group]))
             self._end_confirmed = True
             self._static_ends.clear()
         r_b = img_var + c.depth_noise_mm**2
@@ -1624,15 +1644,17 @@ class NeedleTracker:
             # consistent rejections: the filtered offset is what is wrong, restart it;
             # only with ends that advance with the robot's depth (a dark structure
             # beyond the tip makes a stationary 'end')
-            recent = [e for e in self._end_rejected if e[0] >= self._frames - c.reinit_end_window]
-            recent.append((self._frames, z, end.arc_mm, s_kin))
+            recent = [
+                e for e in self._end_rejected if e.frame >= self._frames - c.reinit_end_window
+            ]
+            recent.append(EndObservation(self._frames, z, end.arc_mm, s_kin))
             self._end_rejected = recent
             group = _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm)
-            if group is None or group[-1][0] != self._frames:
+            if group is None or group[-1].frame != self._frames:
                 return kin_arc, TipSource.KINEMATICS
             recent = group
             x_new, P_new = f.x, f.P
-            x_new[_B] = float(np.median([e[1] for e in recent]))
+            x_new[_B] = float(np.median([e.offset_mm for e in recent]))
             P_new[_B, :] = 0.0
             P_new[:, _B] = 0.0
             P_new[_B, _B] = r_b * c.reinit_inflation
@@ -1885,10 +1907,12 @@ def _centreline(
     return ((v[:, 0] + v[:, 1] + v[:, 2]) / 3.0).astype(np.float64)
 
 
-def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
+def _agree_and_advance(
+    ends: list[EndObservation], count: int, tolerance_mm: float
+) -> list[EndObservation] | None:
     """The ends that agree and advance with depth, or None.
 
-    ``ends`` are (frame, z, end arc, robot arc, ...) tuples. Among them, the largest
+    Among ``ends``, the largest
     group whose ``z`` (image minus robot arc length) agree within ``tolerance_mm``
     must hold ``count`` members and advance: the least-squares slope of its image
     ends against the robot's arc length is at least 0.6 over at least 1 mm of
@@ -1896,7 +1920,7 @@ def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
     """
     if len(ends) < count:
         return None
-    zs = np.array([e[1] for e in ends])
+    zs = np.array([e.offset_mm for e in ends])
     best = max(
         (
             [e for e, z in zip(ends, zs, strict=True) if abs(z - z0) <= 0.5 * tolerance_mm]
@@ -1906,8 +1930,8 @@ def _agree_and_advance(ends, count: int, tolerance_mm: float) -> list | None:
     )
     if len(best) < count:
         return None
-    arc = np.array([e[2] for e in best])
-    robot = np.array([e[3] for e in best])
+    arc = np.array([e.end_arc_mm for e in best])
+    robot = np.array([e.robot_arc_mm for e in best])
     if float(robot.max() - robot.min()) < 1.0:
         return None
     d = robot - robot.mean()
