@@ -316,7 +316,11 @@ class TrackerConfig:
         ends) that the gate rejected restart the shape (or the depth offset) from
         them, with their covariance times reinit_inflation; for the depth offset
         reinit_end_after rejected ends within reinit_end_window frames that agree and
-        advance with the robot's depth.
+        advance with the robot's depth. A shape restart must also agree with the
+        robot's kinematics: jointly at 99.9 % and, with reinit_component_chi2 (10.83,
+        the 99.9 % point of one degree of freedom; 0 = off), in each parameter alone,
+        so that a restart cannot put all of its disagreement into one parameter (the
+        joint 3-parameter gate lets one parameter lie 4 sigma out).
     """
 
     sigma_entry_mm: float = 2.0
@@ -377,6 +381,7 @@ class TrackerConfig:
     confirm_moved_end_after: int = 3
     reinit_end_window: int = 12
     reinit_inflation: float = 4.0
+    reinit_component_chi2: float = CHI2_999[1]
     min_visibility: float = 0.05
     moving_end: bool = True
     moving_end_min_mm: float = 1.4
@@ -760,9 +765,14 @@ class NeedleTracker:
         self._rejected = [*recent, (self._frames, z, R)] if consistent else [(self._frames, z, R)]
         if len(self._rejected) < c.reinit_after:
             return False
-        # never restart onto something the robot's own kinematics rule out
+        # never restart onto something the robot's own kinematics rule out, jointly or
+        # in one parameter
         y0 = z - self._x0[:n]
-        if float(y0 @ np.linalg.solve(self._P0[:n, :n] + R, y0)) > CHI2_999[n]:
+        S0 = self._P0[:n, :n] + R
+        if float(y0 @ np.linalg.solve(S0, y0)) > CHI2_999[n]:
+            return False
+        chi2 = c.reinit_component_chi2
+        if chi2 > 0 and any(y0[i] * y0[i] > chi2 * S0[i, i] for i in range(n)):
             return False
         f = self._filter
         x, P = f.x, f.P

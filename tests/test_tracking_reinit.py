@@ -1,0 +1,76 @@
+"""Shape restarts (``NeedleTracker._maybe_reinitialise``) must agree with the robot's
+kinematics jointly and in each parameter (``TrackerConfig.reinit_component_chi2``)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from navapp.tracking import NeedleTracker
+from navapp.tracking.simulator import SimulationConfig, simulate_sequence
+from navapp.tracking.tracker import TrackerConfig
+
+
+def _curved_tracker(config: TrackerConfig) -> NeedleTracker:
+    """A curved-needle tracker past one thesis frame (filter, x0 and P0 set)."""
+    sim = simulate_sequence(SimulationConfig(curved=True, frames=1))
+    tracker = NeedleTracker(sim.kinematics, config)
+    tracker.step(sim.frames[0])
+    return tracker
+
+
+def _restart_after_three(tracker: NeedleTracker, z: np.ndarray, R: np.ndarray) -> bool:
+    """Offer the same rejected detection three frames running; whether the third restarts."""
+    tracker._rejected = []
+    restarted = False
+    for _ in range(3):
+        tracker._frames += 1
+        restarted = tracker._maybe_reinitialise(z, R, 3)
+    return restarted
+
+
+@pytest.mark.parametrize("m_kappa, restarts", [(9.0, True), (13.0, False)])
+def test_a_restart_cannot_put_its_whole_disagreement_into_the_curvature(m_kappa, restarts):
+    # the curvature m_kappa robot variances (P0 + R) away, the rest on the robot's
+    # kinematics: jointly m_kappa < 16.27 (99.9 %, 3 dof) in both cases, but 13 is
+    # beyond 10.83, the 99.9 % point of the curvature alone
+    tracker = _curved_tracker(TrackerConfig())
+    R = np.diag([0.15**2, math.radians(1.3) ** 2, 1.6e-3**2])
+    s_kk = tracker._P0[2, 2] + R[2, 2]
+    z = tracker._x0[:3] + np.array([0.0, 0.0, math.sqrt(m_kappa * s_kk)])
+    assert _restart_after_three(tracker, z, R) is restarts
+    if restarts:
+        assert tracker._filter.x[2] == pytest.approx(z[2])
+    # the joint test alone (the rule off) restarts both
+    joint_only = _curved_tracker(TrackerConfig(reinit_component_chi2=0.0))
+    assert _restart_after_three(joint_only, z, R)
+
+
+@pytest.mark.slow
+def test_a_short_curved_needle_is_not_restarted_onto_a_wrong_curvature():
+    # realistic curved seed 4 with the robot reporting 1 mm and 3 % too much depth: at
+    # 25 mm of insertion the edge refit of frames 4-6 bent the arc to a curvature 13-14
+    # (1/mm x 1e-3) against the robot's 5.9 (the truth: 5.0); the joint gate restarted
+    # the shape onto it at frame 6 (its curvature 3.8 sigma out), and frames 6-22 were
+    # reported tracked with the tip 2.2-3.1 mm off across the needle
+    cfg = SimulationConfig.realistic(
+        curved=True, seed=4, depth_bias_mm=-1.0, depth_scale_error=0.03, frames=220
+    )
+    sim = simulate_sequence(cfg)
+
+    def errors(config):
+        tracker = NeedleTracker(sim.kinematics, config)
+        out = []
+        for frame, truth in zip(sim.frames[:23], sim.truth.frames[:23], strict=True):
+            r = tracker.step(frame)
+            if frame.instance >= 6 and truth.visible and r.tip_lps is not None:
+                out.append((str(r.status), float(np.linalg.norm(r.tip_lps - truth.tip))))
+        return out
+
+    with_rule = errors(TrackerConfig())
+    without = errors(TrackerConfig(reinit_component_chi2=0.0))
+    # measured without: frames 6-20 tracked at 2.16-3.02 mm (21-22 predicted, 3.1 mm)
+    assert sum(s == "tracked" and e > 2.0 for s, e in without) >= 12
+    # measured with: 1.46 mm at frame 6 (predicted), then tracked at 0.24-0.74 mm
+    assert max(e for _, e in with_rule) < 1.6
+    assert all(e < 1.0 for s, e in with_rule if s == "tracked")
