@@ -29,6 +29,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -57,7 +58,11 @@ def _run(job: tuple) -> dict:
     import cv2
 
     cv2.setNumThreads(1)
-    row = run_seed(cfg, Path(folder), with_peer=False, interleave=False)
+    try:
+        row = run_seed(cfg, Path(folder), with_peer=False, interleave=False)
+    finally:
+        # 150 MB of DICOM per 220-frame sequence: a whole grid would fill the disk
+        shutil.rmtree(folder, ignore_errors=True)
     return {
         "configuration": name,
         "depth_bias_mm": cfg.depth_bias_mm,
