@@ -67,10 +67,69 @@ def test_a_short_curved_needle_is_not_restarted_onto_a_wrong_curvature():
                 out.append((str(r.status), float(np.linalg.norm(r.tip_lps - truth.tip))))
         return out
 
-    with_rule = errors(TrackerConfig())
-    without = errors(TrackerConfig(reinit_component_chi2=0.0))
+    # the curvature bound (kappa_bound_chi2) off in both: alone it also keeps this
+    # restart's tip within 1.9 mm
+    with_rule = errors(TrackerConfig(kappa_bound_chi2=0.0))
+    without = errors(TrackerConfig(kappa_bound_chi2=0.0, reinit_component_chi2=0.0))
     # measured without: frames 6-20 tracked at 2.16-3.02 mm (21-22 predicted, 3.1 mm)
     assert sum(s == "tracked" and e > 2.0 for s, e in without) >= 12
     # measured with: 1.46 mm at frame 6 (predicted), then tracked at 0.24-0.74 mm
     assert max(e for _, e in with_rule) < 1.6
     assert all(e < 1.0 for s, e in with_rule if s == "tracked")
+
+
+def test_the_curvature_is_projected_onto_the_robots_interval_along_the_covariance():
+    tracker = _curved_tracker(TrackerConfig())
+    prior = tracker._prior
+    k0 = prior.kappa
+    half = math.sqrt(10.828) * (0.15 * abs(k0) + 1e-5)  # 99.9 % of the robot's radius error
+    P = np.diag([0.2**2, math.radians(1.5) ** 2, 1.5e-3**2, 1.0])
+    P[1, 2] = P[2, 1] = -0.95 * math.sqrt(P[1, 1] * P[2, 2])  # a short arc: phi ~ -kappa
+    x = np.array([1.0, math.radians(2.0), k0 + 2.0 * half, 0.5])
+    tracker._filter.reset(x, P)
+    tracker._bound_curvature(prior)
+    bounded = tracker._filter.x
+    excess = x[2] - (k0 + half)
+    assert bounded[2] == pytest.approx(k0 + half)
+    # the anticorrelated angle rises as the bend is taken back; e and depth stay
+    assert bounded[1] == pytest.approx(x[1] - P[1, 2] / P[2, 2] * excess)
+    assert bounded[1] > x[1]
+    assert (bounded[0], bounded[3]) == (pytest.approx(1.0), pytest.approx(0.5))
+    np.testing.assert_array_equal(tracker._filter.P, P)
+    # below the interval: onto its lower edge; inside it: untouched
+    tracker._filter.reset(np.array([1.0, 0.0, k0 - 1.5 * half, 0.0]), P)
+    tracker._bound_curvature(prior)
+    assert tracker._filter.x[2] == pytest.approx(k0 - half)
+    inside = np.array([1.0, 0.0, k0 + 0.9 * half, 0.0])
+    tracker._filter.reset(inside, P)
+    tracker._bound_curvature(prior)
+    np.testing.assert_array_equal(tracker._filter.x, inside)
+
+
+@pytest.mark.slow
+def test_a_consistent_wrong_bend_is_not_followed_beyond_the_robots_curvature():
+    # realistic curved seed 4, the robot's depth 1 mm long and 3 % short: the edge refit
+    # of the first frames bends the arc to a curvature of 12-15 (1/mm x 1e-3) frame
+    # after frame, against the robot's 5.9 (truth 5.0); the filter, taking each frame as
+    # independent, followed it to 12 and reported frames 9-19 tracked 1.9-2.8 mm off
+    # across the needle
+    cfg = SimulationConfig.realistic(
+        curved=True, seed=4, depth_bias_mm=1.0, depth_scale_error=-0.03, frames=220
+    )
+    sim = simulate_sequence(cfg)
+
+    def lateral(config):
+        tracker = NeedleTracker(sim.kinematics, config)
+        out = []
+        for frame, truth in zip(sim.frames[:22], sim.truth.frames[:22], strict=True):
+            r = tracker.step(frame)
+            if truth.visible and r.tip_lps is not None:
+                e = r.tip_lps - truth.tip
+                out.append(float(np.linalg.norm(e - (e @ truth.direction) * truth.direction)))
+        return out
+
+    without = lateral(TrackerConfig(kappa_bound_chi2=0.0))
+    bounded = lateral(TrackerConfig())
+    assert max(without) > 2.5  # measured 2.89 mm (frame 21)
+    assert max(bounded[1:]) < 1.7  # measured at most 1.55 mm (frames 8 and 10)
+    assert max(bounded[11:]) < 0.5  # measured 0.04-0.39 mm from frame 12 on

@@ -134,6 +134,13 @@ class TrackerConfig:
         sigma_direction_deg: error of the insertion direction; the Hough searches
             3 sigma, never more than the thesis' +-15 degrees (hough_max_direction_deg).
         sigma_radius_fraction: relative error of the robot's radius of curvature.
+            kappa_bound_chi2 (10.83, 99.9 % of one degree of freedom; 0 = off): the
+            estimated curvature is kept within that interval of the robot's
+            (:meth:`NeedleTracker._bound_curvature`). The detections of one needle in
+            one anatomy err alike frame after frame, which the filter, taking them
+            as independent, cannot know: realistic curved seed 4 with the robot's
+            depth 1 mm long and 3 % short followed a wrong bend to twice the robot's
+            curvature, 11 frames tracked 1.9-2.8 mm off (0.923 -> 0.705 mm).
         sigma_depth_mm: error of the robot's tip position along the needle (depth
             bias, entry error along the needle).
         depth_noise_mm: frame-to-frame noise of the robot's reported depth.
@@ -382,6 +389,7 @@ class TrackerConfig:
     reinit_end_window: int = 12
     reinit_inflation: float = 4.0
     reinit_component_chi2: float = CHI2_999[1]
+    kappa_bound_chi2: float = CHI2_999[1]
     min_visibility: float = 0.05
     moving_end: bool = True
     moving_end_min_mm: float = 1.4
@@ -622,6 +630,8 @@ class NeedleTracker:
             else:
                 self._rejected.clear()
 
+        if accepted and self.curved and self.config.kappa_bound_chi2 > 0:
+            self._bound_curvature(prior)
         # tip along the (updated) model
         x_now = f.state()
         shape = ArcShape.from_vector(x_now)
@@ -789,6 +799,28 @@ class NeedleTracker:
         self._static_ends.clear()
         self._tentative_last = None
         return True
+
+    def _bound_curvature(self, prior: PlanePrior) -> None:
+        """Keep the curvature inside the robot's ``kappa_bound_chi2`` interval.
+
+        Detections of one needle in one anatomy err alike frame after frame, so the
+        filter, which takes them as independent, can follow a consistent wrong bend
+        far from the robot's curvature. A state beyond the interval is projected onto
+        its edge along the covariance (estimate projection: the correlated entry
+        offset and angle move with the curvature); the covariance is kept.
+        """
+        f = self._filter
+        x = f.x
+        k0 = prior.kappa
+        half = math.sqrt(self.config.kappa_bound_chi2) * (
+            self.config.sigma_radius_fraction * abs(k0) + 1e-5
+        )
+        dk = float(x[_KAPPA]) - k0
+        if abs(dk) <= half:
+            return
+        P = f.P
+        excess = dk - math.copysign(half, dk)
+        f.reset(x - P[:, _KAPPA] / P[_KAPPA, _KAPPA] * excess, P)
 
     def _depth_for(self, instance: int) -> float:
         try:
