@@ -1,5 +1,6 @@
-"""Shape restarts (``NeedleTracker._maybe_reinitialise``) must agree with the robot's
-kinematics jointly and in each parameter (``TrackerConfig.reinit_component_chi2``)."""
+"""Shape restarts (``NeedleTracker._maybe_reinitialise``) and the curvature bound
+(``NeedleTracker._bound_curvature``) keep the shape near the robot's kinematics; the
+per-parameter restart test (``TrackerConfig.reinit_component_chi2``) is off by default."""
 
 import math
 
@@ -34,7 +35,7 @@ def test_a_restart_cannot_put_its_whole_disagreement_into_the_curvature(m_kappa,
     # the curvature m_kappa robot variances (P0 + R) away, the rest on the robot's
     # kinematics: jointly m_kappa < 16.27 (99.9 %, 3 dof) in both cases, but 13 is
     # beyond 10.83, the 99.9 % point of the curvature alone
-    tracker = _curved_tracker(TrackerConfig())
+    tracker = _curved_tracker(TrackerConfig(reinit_component_chi2=10.828))
     R = np.diag([0.15**2, math.radians(1.3) ** 2, 1.6e-3**2])
     s_kk = tracker._P0[2, 2] + R[2, 2]
     z = tracker._x0[:3] + np.array([0.0, 0.0, math.sqrt(m_kappa * s_kk)])
@@ -48,7 +49,7 @@ def test_a_restart_cannot_put_its_whole_disagreement_into_the_curvature(m_kappa,
 
 @pytest.mark.slow
 def test_a_short_curved_needle_is_not_restarted_onto_a_wrong_curvature():
-    # realistic curved seed 4 with the robot reporting 1 mm and 3 % too much depth: at
+    # realistic curved seed 4, the robot reporting its depth 1 mm short and 3 % long: at
     # 25 mm of insertion the edge refit of frames 4-6 bent the arc to a curvature 13-14
     # (1/mm x 1e-3) against the robot's 5.9 (the truth: 5.0); the joint gate restarted
     # the shape onto it at frame 6 (its curvature 3.8 sigma out), and frames 6-22 were
@@ -69,7 +70,7 @@ def test_a_short_curved_needle_is_not_restarted_onto_a_wrong_curvature():
 
     # the curvature bound (kappa_bound_chi2) off in both: alone it also keeps this
     # restart's tip within 1.9 mm
-    with_rule = errors(TrackerConfig(kappa_bound_chi2=0.0))
+    with_rule = errors(TrackerConfig(kappa_bound_chi2=0.0, reinit_component_chi2=10.828))
     without = errors(TrackerConfig(kappa_bound_chi2=0.0, reinit_component_chi2=0.0))
     # measured without: frames 6-20 tracked at 2.16-3.02 mm (21-22 predicted, 3.1 mm)
     assert sum(s == "tracked" and e > 2.0 for s, e in without) >= 12

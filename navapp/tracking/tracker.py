@@ -324,10 +324,14 @@ class TrackerConfig:
         them, with their covariance times reinit_inflation; for the depth offset
         reinit_end_after rejected ends within reinit_end_window frames that agree and
         advance with the robot's depth. A shape restart must also agree with the
-        robot's kinematics: jointly at 99.9 % and, with reinit_component_chi2 (10.83,
-        the 99.9 % point of one degree of freedom; 0 = off), in each parameter alone,
-        so that a restart cannot put all of its disagreement into one parameter (the
-        joint 3-parameter gate lets one parameter lie 4 sigma out).
+        robot's kinematics jointly at 99.9 %; with reinit_component_chi2 > 0 (off by
+        default; 10.83 is the 99.9 % point of one degree of freedom) also in each
+        parameter alone, so that a restart cannot put all of its disagreement into
+        one parameter (the joint 3-parameter gate lets one lie 4 sigma out). On, it
+        took realistic curved seed 4 with the robot's depth -1 mm / +3 % from 0.934
+        to 0.505 mm, but with kappa_bound_chi2 on that seed is at 0.539 without it,
+        and it refused calibrated curved seed 18 a restart onto the right needle
+        (1.343 -> 1.587 mm, 30 frames 1.7-2.9 mm off).
     """
 
     sigma_entry_mm: float = 2.0
@@ -388,7 +392,7 @@ class TrackerConfig:
     confirm_moved_end_after: int = 3
     reinit_end_window: int = 12
     reinit_inflation: float = 4.0
-    reinit_component_chi2: float = CHI2_999[1]
+    reinit_component_chi2: float = 0.0
     kappa_bound_chi2: float = CHI2_999[1]
     min_visibility: float = 0.05
     moving_end: bool = True
