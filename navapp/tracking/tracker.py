@@ -501,8 +501,7 @@ class NeedleTracker:
         self._accepted_any = False  # a detection has entered the filter
         self._frames = 0
         self._end_confirmed = False
-        # (frame, z mm, image end arc mm, robot arc mm, moved, contrast, end variance mm^2)
-        # before the confirmation
+        # the artifact ends seen before the confirmation
         self._end_pending: list[EndObservation] = []
         # (frame, z mm) of the newest tentative offset from agreeing moving ends
         self._tentative_last: tuple[int, float] | None = None
@@ -545,9 +544,13 @@ class NeedleTracker:
         self._max_depth = max((f.insertion_depth_mm for f in kinematics.frames), default=0.0)
 
     # ---------------------------------------------------------------- set-up
+    def _kappa_sigma(self, prior: PlanePrior) -> float:
+        """The robot's curvature error (1/mm, one standard deviation) in ``prior``'s plane."""
+        return self.config.sigma_radius_fraction * abs(prior.kappa) + 1e-5
+
     def _initial_covariance(self, prior: PlanePrior) -> np.ndarray:
         c = self.config
-        sk = c.sigma_radius_fraction * abs(prior.kappa) + 1e-5 if self.curved else 1e-9
+        sk = self._kappa_sigma(prior) if self.curved else 1e-9
         return np.diag(
             [
                 c.sigma_entry_mm**2,
@@ -815,11 +818,8 @@ class NeedleTracker:
         """
         f = self._filter
         x = f.x
-        k0 = prior.kappa
-        half = math.sqrt(self.config.kappa_bound_chi2) * (
-            self.config.sigma_radius_fraction * abs(k0) + 1e-5
-        )
-        dk = float(x[_KAPPA]) - k0
+        half = math.sqrt(self.config.kappa_bound_chi2) * self._kappa_sigma(prior)
+        dk = float(x[_KAPPA]) - prior.kappa
         if abs(dk) <= half:
             return
         P = f.P
