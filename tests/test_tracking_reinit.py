@@ -20,6 +20,18 @@ def _curved_tracker(config: TrackerConfig) -> NeedleTracker:
     return tracker
 
 
+def _tip_errors(sim, config: TrackerConfig, frames: int) -> list[tuple]:
+    """(instance, status, tip error (3,) LPS mm, true tangent (3,)) of the visible
+    frames with a tip among the first ``frames`` of ``sim``, tracked with ``config``."""
+    tracker = NeedleTracker(sim.kinematics, config)
+    out = []
+    for frame, truth in zip(sim.frames[:frames], sim.truth.frames[:frames], strict=True):
+        r = tracker.step(frame)
+        if truth.visible and r.tip_lps is not None:
+            out.append((frame.instance, str(r.status), r.tip_lps - truth.tip, truth.direction))
+    return out
+
+
 def _restart_after_three(tracker: NeedleTracker, z: np.ndarray, R: np.ndarray) -> bool:
     """Offer the same rejected detection three frames running; whether the third restarts."""
     tracker._rejected = []
@@ -60,13 +72,11 @@ def test_a_short_curved_needle_is_not_restarted_onto_a_wrong_curvature():
     sim = simulate_sequence(cfg)
 
     def errors(config):
-        tracker = NeedleTracker(sim.kinematics, config)
-        out = []
-        for frame, truth in zip(sim.frames[:23], sim.truth.frames[:23], strict=True):
-            r = tracker.step(frame)
-            if frame.instance >= 6 and truth.visible and r.tip_lps is not None:
-                out.append((str(r.status), float(np.linalg.norm(r.tip_lps - truth.tip))))
-        return out
+        return [
+            (status, float(np.linalg.norm(e)))
+            for instance, status, e, _ in _tip_errors(sim, config, 23)
+            if instance >= 6
+        ]
 
     # the curvature bound (kappa_bound_chi2) off in both: alone it also keeps this
     # restart's tip within 1.9 mm
@@ -120,14 +130,9 @@ def test_a_consistent_wrong_bend_is_not_followed_beyond_the_robots_curvature():
     sim = simulate_sequence(cfg)
 
     def lateral(config):
-        tracker = NeedleTracker(sim.kinematics, config)
-        out = []
-        for frame, truth in zip(sim.frames[:22], sim.truth.frames[:22], strict=True):
-            r = tracker.step(frame)
-            if truth.visible and r.tip_lps is not None:
-                e = r.tip_lps - truth.tip
-                out.append(float(np.linalg.norm(e - (e @ truth.direction) * truth.direction)))
-        return out
+        return [
+            float(np.linalg.norm(e - (e @ d) * d)) for _, _, e, d in _tip_errors(sim, config, 22)
+        ]
 
     without = lateral(TrackerConfig(kappa_bound_chi2=0.0))
     bounded = lateral(TrackerConfig())
