@@ -1958,11 +1958,11 @@ def _agree_and_advance(
 ) -> list[EndObservation] | None:
     """The ends that agree and advance with depth, or None.
 
-    Among ``ends``, the largest
-    group whose ``z`` (image minus robot arc length) agree within ``tolerance_mm``
-    must hold ``count`` members and advance: the least-squares slope of its image
-    ends against the robot's arc length is at least 0.6 over at least 1 mm of
-    insertion (a real tip moves with the insertion, a dark structure's edge stays put).
+    Among ``ends``, the largest group whose offsets (image minus robot arc length)
+    agree within ``tolerance_mm`` must hold ``count`` members and advance: the
+    least-squares slope of its image ends against the robot's arc length is at least
+    0.6 over at least 1 mm of insertion (a real tip moves with the insertion, a dark
+    structure's edge stays put).
     """
     if len(ends) < count:
         return None
