@@ -273,3 +273,44 @@ def test_no_confident_error_when_every_tip_is_close(straight):
     sim, seq = straight
     report = evaluate(seq, _results_from_truth(sim, seq, 1.9))
     assert report.confident_error_frames == 0 and report.confident_error_longest == 0
+
+
+def test_coverage_of_the_reported_uncertainty(depth_biased):
+    from dataclasses import replace
+
+    sim, seq = depth_biased
+    wrong = {3, 4, 5}
+    results = []
+    for r in _results_from_truth(sim, seq, 0.5):
+        # 0.5 mm along the rows: 0.383 mm along the 40-degree needle, 0.321 across;
+        # odd instances claim 0.1 mm along (1.96 sigma = 0.196: not covered)
+        sigma_along, sigma_lateral = (0.1 if r.instance % 2 else 1.0), 1.0
+        if r.instance in wrong:
+            # 3.0 mm off along the rows: 2.298 along, 1.928 across; 3 and 4 warn
+            # (1.96 x 1.5 = 2.94 mm), 5 does not (0.98 mm); none covers the 1.928 across
+            g = sim.frames[0].geometry
+            r = _moved(r, r.tip_lps + 2.5 * g.row_direction, r.status, g)
+            sigma_along, sigma_lateral = (0.5 if r.instance == 5 else 1.5), 0.9
+        results.append(
+            replace(r, tip_sigma_along_mm=sigma_along, tip_sigma_lateral_mm=sigma_lateral)
+        )
+    report = evaluate(seq, results)
+    visible = [f.instance for f in report.frames if f.visible]
+    along_held = [i for i in visible if i in {3, 4} or (i % 2 == 0 and i not in wrong)]
+    assert report.along_coverage_95 == pytest.approx(len(along_held) / len(visible))
+    assert report.lateral_coverage_95 == pytest.approx((len(visible) - 3) / len(visible))
+    assert report.confident_error_frames == 3 and report.confident_error_flagged == 2
+    d = report.to_dict()
+    assert d["along_coverage_95"] == report.along_coverage_95
+    assert d["confident_error_flagged"] == 2
+    assert d["frames"][0]["tip_sigma_along_mm"] == 0.1
+    text = format_report(report)
+    assert "of the frames tracked more than 2 mm off, 2 had a 95 % interval" in text
+
+
+def test_coverage_is_unknown_for_results_csv_rows(straight):
+    sim, seq = straight
+    rows = [r.to_row() for r in _results_from_truth(sim, seq, 0.5)]
+    report = evaluate(seq, rows)
+    assert report.along_coverage_95 is None and report.lateral_coverage_95 is None
+    assert "held the error along the needle in n/a" in format_report(report)

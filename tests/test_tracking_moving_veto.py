@@ -57,7 +57,7 @@ def _sixth_end(tracker: NeedleTracker):
 def test_a_disagreeing_moving_end_vetoes_the_static_confirmation():
     moving = (6, -1.3, 32.9, 34.2, True, 6.0, 0.16)
     vetoed = _tracker(TrackerConfig(), [*CREEPING, moving])
-    arc, _source = _sixth_end(vetoed)
+    arc, _source, _variance = _sixth_end(vetoed)
     assert not vetoed._end_confirmed
     assert arc < 36.0  # the robot's depth (or the moving end), not the structure
     # without the moving end, or with the veto off, the six static ends confirm
@@ -65,7 +65,7 @@ def test_a_disagreeing_moving_end_vetoes_the_static_confirmation():
         _tracker(TrackerConfig(), CREEPING),
         _tracker(TrackerConfig(moving_end_veto=False), [*CREEPING, moving]),
     ):
-        arc, source = _sixth_end(tracker)
+        arc, source, _variance = _sixth_end(tracker)
         assert tracker._end_confirmed
         assert source is not TipSource.KINEMATICS and arc > 37.0
 

@@ -222,6 +222,25 @@ class ArcShape:
         px, py, tx, ty = ref._floats
         return px + x * tx - y * ty, py + x * ty + y * tx, lx * tx - ly * ty, lx * ty + ly * tx
 
+    def lateral_jacobian(self, s: float) -> tuple[float, float, float]:
+        """Derivatives of the point at arc length ``s`` (mm), across the needle (along
+        the normal at ``s``), with respect to ``(e, phi, kappa)``: ``(cos(phi + kappa
+        s), sin(kappa s) / kappa, (1 - cos(kappa s)) / kappa^2)``, i.e. ``(cos(phi), s,
+        s^2 / 2)`` for a straight needle. Units mm/mm, mm/rad, mm^2."""
+        phi, k = self.phi, self.kappa
+        if k == 0.0:
+            return math.cos(phi), float(s), 0.5 * s * s
+        h = math.sin(0.5 * k * s)
+        return math.cos(phi + k * s), math.sin(k * s) / k, 2.0 * h * h / (k * k)
+
+    def lateral_variance(self, s: float, covariance: np.ndarray) -> float:
+        """Variance (mm^2) of the point at arc length ``s`` across the needle, for a
+        shape covariance whose leading (3, 3) block is that of ``(e, phi, kappa)``
+        (first-order propagation with :meth:`lateral_jacobian`)."""
+        j = self.lateral_jacobian(s)
+        p = covariance[:3, :3].tolist()
+        return float(sum(j[a] * p[a][b] * j[b] for a in range(3) for b in range(3)))
+
     def tangents_plane(self, ref: Reference, s) -> np.ndarray:
         """Unit tangents (N, 2) in plane mm axes at arc lengths ``s``."""
         tl = self.tangents_local(s)

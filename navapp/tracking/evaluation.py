@@ -22,6 +22,12 @@ What is measured (:func:`evaluate`):
 - the robot alone: the tip error of the kinematics at the robot's reported depth
   (:func:`~navapp.tracking.prior.needle_points_lps`) over the same frames, the baseline
   the images must improve on;
+- the reported uncertainty (TrackResults only): the fractions of the visible frames
+  with a tip whose error along, and across, the needle lies within the tracker's
+  95 % interval (:data:`Z_95` times ``tip_sigma_along_mm`` / ``tip_sigma_lateral_mm``;
+  0.95 for an honest uncertainty), and how many confident errors came with a 95 %
+  interval along the needle of at least :data:`CONFIDENT_ERROR_MM` (the tracker
+  warned that its tip might be that far off);
 - counts per status and the median time per frame.
 
 :func:`write_plots` draws the thesis' figures with matplotlib's Agg backend:
@@ -42,9 +48,11 @@ from navapp.errors import InputError
 from navapp.geometry import PlaneGeometry
 from navapp.sequence import ResultRow, TrackingSequence, read_frame_geometry
 from navapp.tracking.prior import needle_points_lps
-from navapp.tracking.result import NeedleModel, TrackResult
+from navapp.tracking.result import Z_95, NeedleModel, TrackResult
 
 __all__ = [
+    "CONFIDENT_ERROR_MM",
+    "Z_95",
     "EvaluationReport",
     "FrameEvaluation",
     "ParameterSummary",
@@ -208,6 +216,9 @@ class FrameEvaluation:
     detection_tip_error_px: tuple[float, float] | None = None
     tip_along_mm: float | None = None  # signed, along the true tangent (> 0: past the tip)
     robot_tip_error_mm: float | None = None  # the kinematics alone at the robot's depth
+    # the tracker's reported 1-sigma uncertainty of the tip (TrackResult; None from a CSV)
+    tip_sigma_along_mm: float | None = None
+    tip_sigma_lateral_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -263,6 +274,9 @@ class EvaluationReport:
     confident_error_frames: int = 0
     confident_error_longest: int = 0
     confident_error_mm: float = CONFIDENT_ERROR_MM
+    along_coverage_95: float | None = None
+    lateral_coverage_95: float | None = None
+    confident_error_flagged: int = 0
 
     def to_dict(self) -> dict:
         return {
@@ -286,6 +300,9 @@ class EvaluationReport:
             "confident_error_mm": self.confident_error_mm,
             "confident_error_frames": self.confident_error_frames,
             "confident_error_longest": self.confident_error_longest,
+            "confident_error_flagged": self.confident_error_flagged,
+            "along_coverage_95": self.along_coverage_95,
+            "lateral_coverage_95": self.lateral_coverage_95,
             "parameters": [p.to_dict() for p in self.parameters],
             "frames": [
                 {
@@ -297,6 +314,8 @@ class EvaluationReport:
                     "tip_error_mm": f.tip_error_mm,
                     "tip_along_mm": f.tip_along_mm,
                     "robot_tip_error_mm": f.robot_tip_error_mm,
+                    "tip_sigma_along_mm": f.tip_sigma_along_mm,
+                    "tip_sigma_lateral_mm": f.tip_sigma_lateral_mm,
                     "tip_error_px": None if f.tip_error_px is None else list(f.tip_error_px),
                     "detection_error": (
                         None if f.detection_error is None else list(f.detection_error)
@@ -397,6 +416,8 @@ def evaluate(
                 det_tip_px,
                 tip_along,
                 robot_err,
+                getattr(r, "tip_sigma_along_mm", None) if tip_err is not None else None,
+                getattr(r, "tip_sigma_lateral_mm", None) if tip_err is not None else None,
             )
         )
     if spacing is None:
@@ -426,6 +447,13 @@ def evaluate(
         and f.tip_error_mm > CONFIDENT_ERROR_MM
         for f in evaluations
     ]
+    flagged = sum(
+        wrong
+        and f.tip_sigma_along_mm is not None
+        and Z_95 * f.tip_sigma_along_mm >= CONFIDENT_ERROR_MM
+        for wrong, f in zip(confident, evaluations, strict=True)
+    )
+    along_coverage, lateral_coverage = _coverage_95(evaluations)
     longest = run = 0
     for wrong in confident:
         run = run + 1 if wrong else 0
@@ -470,7 +498,32 @@ def evaluate(
         robot_tip_rmse_mm=_rms(robot_errors),
         confident_error_frames=sum(confident),
         confident_error_longest=longest,
+        along_coverage_95=along_coverage,
+        lateral_coverage_95=lateral_coverage,
+        confident_error_flagged=flagged,
     )
+
+
+def _coverage_95(evaluations) -> tuple[float | None, float | None]:
+    """Fractions of the visible frames with a tip and a reported uncertainty whose
+    error along, and across, the needle lies within the reported 95 % interval
+    (``Z_95`` sigmas); (None, None) without such frames (results.csv rows)."""
+    scored = [
+        f
+        for f in evaluations
+        if f.visible and f.tip_along_mm is not None and f.tip_sigma_along_mm is not None
+    ]
+    if not scored:
+        return None, None
+    along = np.mean([abs(f.tip_along_mm) <= Z_95 * f.tip_sigma_along_mm for f in scored])
+    across = np.mean(
+        [
+            math.sqrt(max(f.tip_error_mm**2 - f.tip_along_mm**2, 0.0))
+            <= Z_95 * f.tip_sigma_lateral_mm
+            for f in scored
+        ]
+    )
+    return float(along), float(across)
 
 
 def run_tracker(sequence: TrackingSequence, config=None) -> list[TrackResult]:
@@ -490,6 +543,10 @@ def _num(v: float | None, fmt: str = ".3f") -> str:
     return "n/a" if v is None else format(v, fmt)
 
 
+def _percent(v: float | None) -> str:
+    return "n/a" if v is None else f"{100.0 * v:.1f} %"
+
+
 def format_report(report: EvaluationReport) -> str:
     """The report as a few human-readable lines."""
     c = report.status_counts
@@ -507,6 +564,11 @@ def format_report(report: EvaluationReport) -> str:
         f"lost {c.get('lost', 0)}; visible frames lost {report.visible_lost}",
         f"frames reported tracked more than {report.confident_error_mm:g} mm off: "
         f"{report.confident_error_frames} (longest run {report.confident_error_longest})",
+        f"reported tip uncertainty: the 95 % interval held the error along the needle in "
+        f"{_percent(report.along_coverage_95)} of the frames, across in "
+        f"{_percent(report.lateral_coverage_95)}; of the frames tracked more than "
+        f"{report.confident_error_mm:g} mm off, {report.confident_error_flagged} had a "
+        f"95 % interval along the needle of at least {report.confident_error_mm:g} mm",
         f"frames without a visible needle reported tracked: {report.invisible_tracked} "
         f"of {report.invisible_frames}",
         f"median time per frame: {_num(report.median_time_ms)} ms",

@@ -10,7 +10,11 @@ import numpy as np
 from navapp.sequence import ResultRow
 from navapp.tracking.frozen import build_frozen
 
-__all__ = ["NeedleModel", "TipSource", "TrackResult", "TrackStatus"]
+__all__ = ["Z_95", "NeedleModel", "TipSource", "TrackResult", "TrackStatus"]
+
+#: Standard normal 97.5 % point: a reported 1-sigma times this is a two-sided 95 %
+#: interval (``TrackResult.tip_sigma_along_mm`` / ``tip_sigma_lateral_mm``).
+Z_95 = 1.959963984540054
 
 
 class TrackStatus(StrEnum):
@@ -79,6 +83,13 @@ class TrackResult:
         time_ms: processing time of :meth:`NeedleTracker.step`, reading the file excluded.
         detection_tip_pixel: (2,) the tip along this frame's raw detection, at the
             same arc length as the filtered tip (None without a detection).
+        tip_sigma_along_mm: one standard deviation (mm) of the tip along the needle:
+            the robot's depth error while only the kinematics place it, the image
+            end's once it is seen (None when lost). A tip placed by the robot's depth
+            alone is worth millimetres even when the line is ``tracked``.
+        tip_sigma_lateral_mm: one standard deviation (mm) of the tip across the
+            needle in the frame's plane, from the filter's shape covariance (None
+            when lost).
     """
 
     instance: int
@@ -93,6 +104,8 @@ class TrackResult:
     insertion_depth_mm: float
     time_ms: float
     detection_tip_pixel: np.ndarray | None = None
+    tip_sigma_along_mm: float | None = None
+    tip_sigma_lateral_mm: float | None = None
 
     @classmethod
     def of(
@@ -109,6 +122,8 @@ class TrackResult:
         insertion_depth_mm: float,
         time_ms: float,
         detection_tip_pixel: np.ndarray | None = None,
+        tip_sigma_along_mm: float | None = None,
+        tip_sigma_lateral_mm: float | None = None,
     ) -> TrackResult:
         """``TrackResult(...)`` of the same arguments without ``__init__``
         (:func:`build_frozen`; the tracker's per-frame result)."""
@@ -126,6 +141,8 @@ class TrackResult:
             insertion_depth_mm=insertion_depth_mm,
             time_ms=time_ms,
             detection_tip_pixel=detection_tip_pixel,
+            tip_sigma_along_mm=tip_sigma_along_mm,
+            tip_sigma_lateral_mm=tip_sigma_lateral_mm,
         )
 
     def to_row(self) -> ResultRow:

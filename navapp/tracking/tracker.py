@@ -125,6 +125,16 @@ class EndObservation(NamedTuple):
     variance_mm2: float = 0.0
 
 
+class TipEstimate(NamedTuple):
+    """Where the tip lies along the model: ``arc_mm`` from the entry, which evidence
+    placed it (``source``) and the variance of that arc length (``variance_mm2``,
+    mm^2): the robot's, the image end's or their inverse-variance fusion."""
+
+    arc_mm: float
+    source: TipSource
+    variance_mm2: float
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """Tuning of :class:`NeedleTracker`. Lengths mm, angles degrees unless noted.
@@ -190,6 +200,9 @@ class TrackerConfig:
         3.2 -> 6.2 and 3.9 -> 5.9 mm).
     Tip: end_search_mm (window around the expected tip), void_tip_offset_mm (known
         calibration: the void ends this far past the real tip, 0 if unknown),
+        void_tip_offset_sigma_mm (its standard error; it only widens the reported
+        tip_sigma_along_mm, never moves the tip: uncalibrated 0.5 mm, the realistic
+        simulation's void ending 0.5 mm short, see :meth:`_reported_along_variance`),
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
         well before the image moves the tip), min_visibility (signal needed beside
         the needle for its end to be visible).
@@ -372,6 +385,7 @@ class TrackerConfig:
     min_length_mm: float = 5.0
     end_search_mm: float = 8.0
     void_tip_offset_mm: float = 0.0
+    void_tip_offset_sigma_mm: float = 0.5
     sigma_end_floor_mm: float = 0.4
     band_step_s_mm: float = 0.704
     tip_step_s_mm: float = 0.352
@@ -644,6 +658,7 @@ class NeedleTracker:
         shape = ArcShape.from_vector(x_now)
         fused_arc = s_kin + x_now[_B]
         source = TipSource.KINEMATICS
+        along_var = float(f.P[_B, _B]) + self.config.depth_noise_mm**2
         detection_tip_px = None
         if accepted:
             b_now = x_now[_B]
@@ -653,7 +668,7 @@ class NeedleTracker:
             end = self._artifact_end(detection, s_kin + b_now, s_kin, prior)
             if end is not None and self._end_confirmed and self._stands_still(end, s_kin):
                 end = None
-            fused_arc, source = self._fuse_end(end, s_kin)
+            fused_arc, source, along_var = self._fuse_end(end, s_kin)
             if self._end_confirmed and self.config.end_validate_mm <= 0:
                 self._tip_history.clear()
             else:
@@ -667,11 +682,9 @@ class NeedleTracker:
             pb = f.P[_B, _B]
             source = tip_source_for_weight(1.0 - pb / self.config.sigma_depth_mm**2)
             if self.config.tentative_when_predicted:
-                tentative = self._tentative_tip(
-                    fused_arc, pb + self.config.depth_noise_mm**2, s_kin
-                )
+                tentative = self._tentative_tip(fused_arc, along_var, s_kin)
                 if tentative is not None:
-                    fused_arc, source = tentative
+                    fused_arc, source, along_var = tentative
         geometry = prior.geometry
         sr, sc = geometry.pixel_spacing
         if detection is not None:
@@ -721,6 +734,8 @@ class NeedleTracker:
         else:
             direction = normalize(direction)  # raises
         model = self._model_of(shape, prior, kind)
+        lateral_var = shape.lateral_variance(fused_arc, f.P)
+        along_var = self._reported_along_variance(along_var)
         return TrackResult.of(
             frame.instance,
             status,
@@ -733,8 +748,26 @@ class NeedleTracker:
             source,
             depth,
             (time.perf_counter() - t0) * 1000.0,
-            detection_tip_pixel=detection_tip_px,
+            detection_tip_px,
+            math.sqrt(max(along_var, 0.0)),
+            math.sqrt(max(lateral_var, 0.0)),
         )
+
+    def _reported_along_variance(self, along_var: float) -> float:
+        """The reported tip's variance along the needle (mm^2): the filter's
+        ``along_var`` plus the systematic error of ``void_tip_offset_mm``, weighted by
+        the image's share of the tip. That share is the variance the image evidence
+        removed from the robot's (inverse-variance fusion: posterior = (1 - w) prior).
+        The offset is the same in every frame of a needle, so no number of frames
+        averages it away, and the filter, which treats ends as independent, does not
+        carry it."""
+        c = self.config
+        sigma = c.void_tip_offset_sigma_mm
+        if sigma <= 0:
+            return along_var
+        robot_var = c.sigma_depth_mm**2 + c.depth_noise_mm**2
+        w = min(max(1.0 - along_var / robot_var, 0.0), 1.0)
+        return along_var + (w * sigma) ** 2
 
     def _model_of(self, shape: ArcShape, prior: PlanePrior, kind: str):
         """``shape.to_model(prior.reference, prior.geometry, kind)``, kept for the last
@@ -1565,9 +1598,7 @@ class NeedleTracker:
         history.append((s_kin, end.arc_mm))
         return still
 
-    def _tentative_tip(
-        self, kin_arc: float, kin_var: float, s_kin: float
-    ) -> tuple[float, TipSource] | None:
+    def _tentative_tip(self, kin_arc: float, kin_var: float, s_kin: float) -> TipEstimate | None:
         """Before the confirmation, the tip fused with the moving ends seen lately, or None.
 
         A moving end already passed the motion's tests (it advanced with the needle by
@@ -1603,7 +1634,7 @@ class NeedleTracker:
             # so the newest tentative offset still beats the robot's depth alone
             var = c.tentative_sigma_mm**2 + (self._frames - last[0]) * c.q_depth_mm**2
             fused = fuse_tip(kin_arc, kin_var, s_kin + last[1], var)
-            return fused.arc_mm, fused.source
+            return TipEstimate(fused.arc_mm, fused.source, fused.variance)
         # a strong static step alone cannot tell the void's end from a structure that
         # stands still: only when every end seen lately agrees with it
         zs = [e.offset_mm for e in (recent if any(not e.moved for e in kept) else kept)]
@@ -1611,7 +1642,7 @@ class NeedleTracker:
             return None
         self._tentative_last = (self._frames, z)
         fused = fuse_tip(kin_arc, kin_var, s_kin + z, c.tentative_sigma_mm**2)
-        return fused.arc_mm, fused.source
+        return TipEstimate(fused.arc_mm, fused.source, fused.variance)
 
     def _static_confirmation_refused(self, group, img_var: float) -> bool:
         """Whether the static ``group`` (pending :class:`EndObservation` that agree and
@@ -1640,8 +1671,8 @@ class NeedleTracker:
         c = self.config
         return z * z > chi2 * (c.sigma_depth_mm**2 + img_var + c.depth_noise_mm**2)
 
-    def _fuse_end(self, end, s_kin: float) -> tuple[float, TipSource]:
-        """Fuse the artifact end with the filtered depth offset; returns (tip arc, source)."""
+    def _fuse_end(self, end, s_kin: float) -> TipEstimate:
+        """Fuse the artifact end with the filtered depth offset into the tip's estimate."""
         c = self.config
         f = self._filter
         x, P = f.x, f.P
@@ -1653,13 +1684,15 @@ class NeedleTracker:
             tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
             if tentative is not None:
                 return tentative
-            return kin_arc, tip_source_for_weight(1.0 - p_b / c.sigma_depth_mm**2)
+            return TipEstimate(
+                kin_arc, tip_source_for_weight(1.0 - p_b / c.sigma_depth_mm**2), kin_var
+            )
         img_arc = end.arc_mm - c.void_tip_offset_mm
         img_var = end.sigma_mm**2
         z = img_arc - s_kin
         # never further from the robot's own depth than its uncertainty allows
         if self._beyond_robot(z, img_var, CHI2_999[1]):
-            return kin_arc, TipSource.KINEMATICS
+            return TipEstimate(kin_arc, TipSource.KINEMATICS, kin_var)
         if not self._end_confirmed:
             # the image end moves the tip only once several frames agree on it and it
             # advances with the robot's depth (a dark structure beyond the tip does not)
@@ -1680,7 +1713,7 @@ class NeedleTracker:
                     group = None
             if group is None or group[-1].frame != self._frames:
                 tentative = self._tentative_tip(kin_arc, kin_var, s_kin)
-                return tentative or (kin_arc, TipSource.KINEMATICS)
+                return tentative or TipEstimate(kin_arc, TipSource.KINEMATICS, kin_var)
             z = float(np.median([e.offset_mm for e in group]))
             self._end_confirmed = True
             self._static_ends.clear()
@@ -1697,7 +1730,7 @@ class NeedleTracker:
             self._end_rejected = recent
             group = _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm)
             if group is None or group[-1].frame != self._frames:
-                return kin_arc, TipSource.KINEMATICS
+                return TipEstimate(kin_arc, TipSource.KINEMATICS, kin_var)
             recent = group
             x_new, P_new = f.x, f.P
             x_new[_B] = float(np.median([e.offset_mm for e in recent]))
@@ -1706,10 +1739,11 @@ class NeedleTracker:
             P_new[_B, _B] = r_b * c.reinit_inflation
             f.reset(x_new, P_new)
             self._end_rejected = []
-            return s_kin + x_new[_B], TipSource.IMAGE
+            var = float(P_new[_B, _B]) + c.depth_noise_mm**2
+            return TipEstimate(s_kin + x_new[_B], TipSource.IMAGE, var)
         self._end_rejected = []
         fused = fuse_tip(kin_arc, kin_var, img_arc, img_var)
-        return fused.arc_mm, fused.source
+        return TipEstimate(fused.arc_mm, fused.source, fused.variance)
 
 
 def _lines_inside(band: StraightBand, shape: ArcShape, rows: np.ndarray) -> bool:
