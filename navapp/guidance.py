@@ -52,11 +52,14 @@ from navapp.igtl.connection import NotConnectedError
 from navapp.igtl.messages import TransformMessage
 from navapp.sequence import Curvature, Frame, KinematicFrame, Kinematics
 from navapp.tracking import NeedleTracker, TrackerConfig, TrackResult, TrackStatus
+from navapp.tracking.result import Z_95
 
 __all__ = [
     "NEEDLE_TIP_DEVICE",
     "OVERLAY_NEEDLE",
     "OVERLAY_TIP",
+    "OVERLAY_UNCERTAINTY",
+    "UNCERTAIN_TIP_MM",
     "GuidanceConfig",
     "GuidanceLoop",
     "GuidanceUpdate",
@@ -68,6 +71,7 @@ __all__ = [
     "needle_pose_matrix",
     "scan_plane_along",
     "simulated_scanner_tracker_config",
+    "tip_uncertainty_text",
     "tracking_overlay",
 ]
 
@@ -215,6 +219,20 @@ class GuidanceUpdate:
         return self.result.time_ms
 
     @property
+    def tip_source(self):
+        """Which evidence placed the tip (:class:`~navapp.tracking.TipSource`)."""
+        return self.result.tip_source
+
+    @property
+    def tip_interval_mm(self) -> tuple[float, float] | None:
+        """Half widths (mm) of the tip's 95 % interval (along, across the needle), or
+        None when lost."""
+        r = self.result
+        if r.tip_sigma_along_mm is None or r.tip_sigma_lateral_mm is None:
+            return None
+        return Z_95 * r.tip_sigma_along_mm, Z_95 * r.tip_sigma_lateral_mm
+
+    @property
     def distance_to_target_mm(self) -> float | None:
         """Tracked tip to the planned target, mm (None without either)."""
         tip = self.result.tip_lps
@@ -251,6 +269,7 @@ def simulated_scanner_tracker_config(
 #: Overlay colours (RGB): tracked needle, tracked tip, kinematic (robot) tip.
 OVERLAY_NEEDLE = (255, 140, 12)
 OVERLAY_TIP = (255, 115, 255)
+OVERLAY_UNCERTAINTY = (40, 210, 255)  # the tip's 95 % interval: cyan
 
 
 def tracking_overlay(frame: Frame, update: GuidanceUpdate | None) -> np.ndarray:
@@ -258,7 +277,10 @@ def tracking_overlay(frame: Frame, update: GuidanceUpdate | None) -> np.ndarray:
 
     Grey levels are the 1st to 99.5th percentile of the frame; the tracked needle
     (its points projected into the frame's plane) is an orange line, the tracked
-    tip a magenta ring. Nothing is drawn for a lost frame or without an update.
+    tip a magenta ring, and the tip's 95 % interval (the tracker's reported
+    uncertainty along and across the needle, :class:`~navapp.tracking.TrackResult`)
+    a cyan ellipse: long along the needle while only the robot's depth places the
+    tip. Nothing is drawn for a lost frame or without an update.
     """
     import cv2
 
@@ -276,7 +298,67 @@ def tracking_overlay(frame: Frame, update: GuidanceUpdate | None) -> np.ndarray:
     tip, _ = frame.geometry.patient_to_pixel(update.tip_lps[None, :])
     centre = tuple(int(v) for v in np.round(tip[0] * scale))
     cv2.circle(rgb, centre, int(3 * scale), OVERLAY_TIP, 1, cv2.LINE_AA, shift)
+    ellipse = _uncertainty_ellipse_px(frame.geometry, update)
+    if ellipse is not None:
+        (along_px, across_px), angle_deg = ellipse
+        axes = (round(along_px * scale), round(across_px * scale))
+        cv2.ellipse(
+            rgb, centre, axes, angle_deg, 0.0, 360.0, OVERLAY_UNCERTAINTY, 1, cv2.LINE_AA, shift
+        )
     return rgb
+
+
+#: A tip whose 95 % interval along the needle is wider than this (mm) gets a warning.
+UNCERTAIN_TIP_MM = 2.0
+
+_SOURCE_WORDS = {
+    "kinematics": "the robot's depth alone",
+    "image": "the needle's end in the image",
+    "fused": "the image and the robot's depth",
+}
+
+
+def tip_uncertainty_text(update: GuidanceUpdate | None) -> tuple[str, bool]:
+    """One line for a person about how far to trust the tracked tip, and whether to
+    warn (the 95 % interval along the needle is wider than :data:`UNCERTAIN_TIP_MM`).
+    ``("-", False)`` without an update, ``("lost", False)`` without a tip."""
+    if update is None:
+        return "-", False
+    interval = update.tip_interval_mm
+    if update.tip_lps is None or interval is None:
+        return "lost", False
+    along, across = interval
+    source = str(getattr(update.tip_source, "value", update.tip_source))
+    text = (
+        f"\u00b1{along:.1f} mm along, \u00b1{across:.1f} mm across (95 %);"
+        f" placed by {_SOURCE_WORDS.get(source, source)}"
+    )
+    warn = along > UNCERTAIN_TIP_MM
+    if warn:
+        text += " - not confirmed by the image"
+    return text, warn
+
+
+def _uncertainty_ellipse_px(geometry, update: GuidanceUpdate):
+    """((along, across) semi-axes in pixels, angle of the along axis in degrees from the
+    columns toward the rows) of the tip's 95 % interval in the frame, or None when the
+    result carries no uncertainty. The along axis is the needle's direction projected
+    into the plane (shorter when the needle leaves the plane); at least one pixel each."""
+    r = update.result
+    if r.tip_sigma_along_mm is None or r.tip_sigma_lateral_mm is None:
+        return None
+    if update.direction_lps is None:
+        return None
+    sr, sc = (float(v) for v in geometry.pixel_spacing)
+    d = np.asarray(update.direction_lps, dtype=np.float64)
+    du = float(d @ geometry.row_direction) / sc  # columns per mm along the needle
+    dv = float(d @ geometry.column_direction) / sr
+    in_plane_px = math.hypot(du, dv)
+    if not math.isfinite(in_plane_px) or in_plane_px < 1e-9:
+        return None
+    along = max(Z_95 * r.tip_sigma_along_mm * in_plane_px, 1.0)
+    across = max(Z_95 * r.tip_sigma_lateral_mm / (0.5 * (sr + sc)), 1.0)
+    return (along, across), math.degrees(math.atan2(dv, du))
 
 
 def needle_pose_matrix(tip_lps, direction_lps) -> np.ndarray:

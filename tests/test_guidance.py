@@ -17,8 +17,10 @@ from navapp.geometry import make_rigid, matrix_lps_to_ras, orthonormal_frame
 from navapp.guidance import (
     NEEDLE_TIP_DEVICE,
     OVERLAY_NEEDLE,
+    OVERLAY_UNCERTAINTY,
     GuidanceConfig,
     GuidanceLoop,
+    GuidanceUpdate,
     GuidePose,
     LiveTracker,
     guide_exit_pose,
@@ -26,6 +28,7 @@ from navapp.guidance import (
     needle_pose_matrix,
     scan_plane_along,
     simulated_scanner_tracker_config,
+    tip_uncertainty_text,
     tracking_overlay,
 )
 from navapp.igtl.messages import StringMessage, TransformMessage
@@ -126,6 +129,10 @@ def test_needle_pose_matrix_and_scan_plane():
 
 def test_step_on_a_painted_frame_tracks_the_tip(phantom):
     """One plain-data step after another, no sockets: frames painted at growing depths."""
+    from dataclasses import replace
+
+    from navapp.tracking.result import Z_95
+
     d = np.array([0.13, 0.0, 0.99])
     d /= np.linalg.norm(d)
     entry = np.asarray(phantom.center_lps) - 25.0 * d
@@ -163,6 +170,25 @@ def test_step_on_a_painted_frame_tracks_the_tip(phantom):
     assert np.all(np.abs(rows - on_needle[-1, 1]) <= 1.5)
     plain = tracking_overlay(update.frame, None)
     assert np.all(plain[..., 0] == plain[..., 1])
+    # The tip's 95 % interval: a cyan ellipse around the tip, long along the needle.
+    along, across = update.tip_interval_mm
+    assert 0.0 < across < along
+    assert OVERLAY_UNCERTAINTY[2] - OVERLAY_UNCERTAINTY[0] > 200
+    assert np.count_nonzero((rgb[..., 2].astype(int) - rgb[..., 0]) > 100) > 0
+    # as the robot's depth alone would leave it: 3 mm sigma, 5.9 mm each way along
+    wide = replace(update, result=replace(update.result, tip_sigma_along_mm=3.0))
+    wide_rgb = tracking_overlay(update.frame, wide).astype(int)
+    cyan = (wide_rgb[..., 2] - wide_rgb[..., 0]) > 100
+    rows, cols = np.nonzero(cyan)
+    tip_px = plane.patient_to_pixel(update.tip_lps[None, :])[0][0]
+    offsets_mm = np.column_stack([cols - tip_px[0], rows - tip_px[1]]) * plane.pixel_spacing[0]
+    needle_px = plane.patient_to_pixel(update.tip_lps + update.direction_lps)[0][0] - tip_px
+    along_axis = needle_px / np.linalg.norm(needle_px)
+    along_mm = offsets_mm @ along_axis
+    across_mm = offsets_mm @ np.array([-along_axis[1], along_axis[0]])
+    assert along_mm.max() == pytest.approx(Z_95 * 3.0, abs=1.5)
+    assert along_mm.min() == pytest.approx(-Z_95 * 3.0, abs=1.5)
+    assert np.abs(across_mm).max() <= 2.0
     # The guide moves 5 mm: a new insertion, a new tracker.
     moved = entry + np.array([5.0, 0.0, 0.0])
     tracker.update_robot(_pose(moved + 10.0 * d, d), 10.0, time_s=100.0)
@@ -362,3 +388,39 @@ def test_scanner_clock_offset_moves_the_depth_lookup(phantom):
         GuidanceConfig(needle_diameter_mm=0.0)
     with pytest.raises(ValueError, match="clock offset"):
         GuidanceConfig(scanner_clock_offset_s=float("nan"))
+
+
+def test_tip_uncertainty_text_warns_when_the_image_has_not_confirmed_the_tip():
+    from dataclasses import replace
+
+    from navapp.tracking import TipSource, TrackResult
+
+    result = TrackResult(
+        3,
+        TrackStatus.TRACKED,
+        np.zeros(3),
+        np.zeros(2),
+        np.array([0.0, 0.0, 1.0]),
+        None,
+        None,
+        None,
+        TipSource.KINEMATICS,
+        30.0,
+        1.0,
+        tip_sigma_along_mm=2.0,
+        tip_sigma_lateral_mm=0.1,
+    )
+    guide = GuidePose(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    update = GuidanceUpdate(result, 3, None, 1, guide, 30.0, np.zeros((2, 3)))
+    text, warn = tip_uncertainty_text(update)
+    assert warn and "\u00b13.9 mm along" in text and "\u00b10.2 mm across" in text
+    assert "the robot's depth alone" in text and "not confirmed by the image" in text
+    sharp = replace(
+        update,
+        result=replace(result, tip_source=TipSource.FUSED, tip_sigma_along_mm=0.4),
+    )
+    text, warn = tip_uncertainty_text(sharp)
+    assert not warn and "\u00b10.8 mm along" in text and "the image and the robot" in text
+    lost = replace(update, result=replace(result, tip_lps=None, tip_sigma_along_mm=None))
+    assert tip_uncertainty_text(lost) == ("lost", False)
+    assert tip_uncertainty_text(None) == ("-", False)

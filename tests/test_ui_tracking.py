@@ -145,6 +145,10 @@ def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot, mon
     assert panel.tip_label.text().startswith("R ")
     assert panel.distance_label.text().endswith(" mm")
     assert "ms" in panel.time_label.text()
+    assert panel.uncertainty_label.text().startswith("\u00b1")
+    assert "mm along" in panel.uncertainty_label.text() and "placed by" in (
+        panel.uncertainty_label.text()
+    )
     assert panel.report_label.text().startswith("NPOS")
     assert panel.live_image.pixmap() is not None and not panel.live_image.pixmap().isNull()
     # Slices follow the tracked tip.

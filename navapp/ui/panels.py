@@ -35,6 +35,7 @@ from PySide6.QtWidgets import (
 )
 
 from navapp.geometry import lps_to_ras
+from navapp.guidance import tip_uncertainty_text
 from navapp.session import LinkState, volume_box_ras
 from navapp.ui.widgets import AxisControl, LinkBox, MatrixTable, PointEditor, number_box
 
@@ -273,6 +274,13 @@ class TrackingPanel(QGroupBox):
         self.counts_label = QLabel("-")
         self.tip_label = QLabel("-")
         self.distance_label = QLabel("-")
+        self.uncertainty_label = QLabel("-")
+        self.uncertainty_label.setWordWrap(True)
+        self.uncertainty_label.setToolTip(
+            "95 % interval of the tracked tip, along and across the needle (cyan ellipse"
+            " in the image), and which evidence placed it: the robot's depth alone, the"
+            " needle's end seen in the image, or both"
+        )
         self.time_label = QLabel("-")
         self.report_label = QLabel("-")
         self.report_label.setWordWrap(True)
@@ -292,6 +300,7 @@ class TrackingPanel(QGroupBox):
                 ("Frames", self.counts_label),
                 ("Tip (RAS mm)", self.tip_label),
                 ("Tip to target", self.distance_label),
+                ("Tip uncertainty", self.uncertainty_label),
                 ("Time per frame", self.time_label),
                 ("Robot (NPOS)", self.report_label),
             ),
@@ -299,7 +308,7 @@ class TrackingPanel(QGroupBox):
         ):
             grid.addWidget(QLabel(label), row, 0)
             grid.addWidget(widget, row, 1)
-        grid.addWidget(self.live_image, 9, 0, 1, 2)
+        grid.addWidget(self.live_image, 10, 0, 1, 2)
         self.toggle_button.clicked.connect(lambda: window.links.tracking.toggle())
         self.plane_button.clicked.connect(lambda: window.send_plane_along_needle())
 
@@ -338,6 +347,9 @@ class TrackingPanel(QGroupBox):
             self.tip_label.setText(f"R {tip[0]:.1f}  A {tip[1]:.1f}  S {tip[2]:.1f}")
         distance = getattr(latest, "distance_to_target_mm", None)
         self.distance_label.setText("-" if distance is None else f"{distance:.1f} mm")
+        text, warn = tip_uncertainty_text(latest)
+        self.uncertainty_label.setText(text)
+        self.uncertainty_label.setStyleSheet("color: #c0392b;" if warn else "")
         times = [r.time_ms for r in results[-20:] if hasattr(r, "time_ms")]
         if times:
             self.time_label.setText(
