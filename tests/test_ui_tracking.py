@@ -132,6 +132,11 @@ def test_live_tracking_in_the_window_draws_the_tracked_needle(window, qtbot, mon
     assert w.tracked_needle.visible and w.tracked_tip.visible
     np.testing.assert_allclose(w.tracked_needle.tip, lps_to_ras(latest.tip_lps))
     np.testing.assert_allclose(w.tracked_needle.points, latest.needle_points_ras)
+    # ... and the tip's 95 % interval along the needle, centred on the tip.
+    assert w.tracked_interval.visible
+    ends = np.array([w.tracked_interval._line.GetPoint1(), w.tracked_interval._line.GetPoint2()])
+    np.testing.assert_allclose(ends.mean(axis=0), lps_to_ras(latest.tip_lps), atol=1e-9)
+    assert np.linalg.norm(ends[1] - ends[0]) == pytest.approx(2 * latest.tip_interval_mm[0])
     # ... near the virtual needle: its guide exit and its axis.
     rel = latest.tip_lps - needle.guide_exit_lps
     lateral = rel - (rel @ needle.direction_lps) * needle.direction_lps

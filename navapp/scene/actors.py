@@ -235,7 +235,8 @@ class PointMarker(SceneActor):
 
 
 class TrajectoryLine(SceneActor):
-    """The planned path, a straight segment from entry to target."""
+    """A straight segment: the planned path from entry to target, or the tracked tip's
+    95 % interval along the needle."""
 
     def __init__(self, color: Color = (1.0, 0.85, 0.1), width: float = 2.0) -> None:
         super().__init__()

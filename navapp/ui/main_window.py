@@ -53,7 +53,7 @@ from navapp.geometry import (
     ras_to_lps,
 )
 from navapp.planning import load_plan, manual_target_pose, save_plan
-from navapp.scene import SLICE_VIEW_NAMES, NeedleActor, PointMarker, Scene
+from navapp.scene import SLICE_VIEW_NAMES, NeedleActor, PointMarker, Scene, TrajectoryLine
 from navapp.session import LinkState, Session
 from navapp.ui.links import LinkControllers
 from navapp.ui.panels import SLICE_RAS_INDEX, MainTab, NavigationTab, RobotTab, SimulatedTab
@@ -117,6 +117,11 @@ class MainWindow(QMainWindow):
         self.tracked_needle = self.scene.add_actor(
             NeedleActor(color=(1.0, 0.55, 0.05), tip_color=(1.0, 0.45, 1.0), shaft_radius_mm=0.7)
         )
+        #: The tracked tip's 95 % interval along the needle (cyan segment through the tip).
+        self.tracked_interval = self.scene.add_actor(
+            TrajectoryLine(color=(0.16, 0.82, 1.0), width=4.0)
+        )
+        self.tracked_interval.set_visible(False)
         self.recent_path = Path(recent_path) if recent_path is not None else default_recent_path()
         self.last_error: str | None = None
         self._tasks: set[TaskThread] = set()
@@ -447,6 +452,14 @@ class MainWindow(QMainWindow):
         else:
             self.tracked_needle.update_points(points)
             self.tracked_needle.set_visible(wanted)
+        interval = getattr(latest, "tip_interval_mm", None)
+        direction = getattr(latest, "direction_lps", None)
+        if tip is None or interval is None or direction is None:
+            self.tracked_interval.set_visible(False)
+        else:
+            reach = interval[0] * np.asarray(direction, dtype=np.float64)
+            self.tracked_interval.update(lps_to_ras(tip - reach), lps_to_ras(tip + reach))
+            self.tracked_interval.set_visible(wanted and self._object_wanted.get("needle", True))
         if tip is None:
             self.tracked_tip.set_visible(False)
         else:
