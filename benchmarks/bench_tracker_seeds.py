@@ -115,15 +115,17 @@ def run_seed(
     with_peer: bool,
     interleave: bool,
     calibrated: TrackerConfig | None = None,
+    config: TrackerConfig | None = None,
 ) -> dict:
     """Simulate, write, read back, track (then the peer, or interleaved); the scores.
 
-    With ``calibrated`` the frames are tracked once more with that config and scored
-    under ``"calibrated"`` (accuracy only).
+    ``config``: the tracker's tuning (the default when None). With ``calibrated`` the
+    frames are tracked once more with that config and scored under ``"calibrated"``
+    (accuracy only).
     """
     seq = TrackingSequence.open(simulate_sequence(cfg).write(folder))
     frames = list(seq.frames())
-    tracker = (NeedleTracker(seq.kinematics), 1)
+    tracker = (NeedleTracker(seq.kinematics, config), 1)
     peer = (OpenCVWholeFrame(seq.kinematics), 1) if with_peer else None
     if peer is not None and interleave:
         (results, times, _), (_, peer_times, _) = run_interleaved([tracker, peer], frames)

@@ -101,9 +101,10 @@ def run_interleaved(trackers, frames):
 
 
 def accuracy_scores(report) -> dict:
-    """Tip error (mm, visible frames), status counts, the robot alone's tip RMSE and the
-    confident errors (frames reported tracked more than 2 mm off, longest run) of an
-    ``EvaluationReport``."""
+    """Tip error (mm, visible frames), status counts, the robot alone's tip RMSE, the
+    confident errors (frames reported tracked more than 2 mm off, longest run, how many
+    came with a 95 % interval of at least 2 mm) and the coverage of the reported 95 %
+    intervals along and across the needle of an ``EvaluationReport``."""
     return {
         "tip_rmse_mm": report.tip_rmse_mm,
         "tip_p95_mm": report.tip_p95_mm,
@@ -115,6 +116,10 @@ def accuracy_scores(report) -> dict:
         "robot_tip_rmse_mm": report.robot_tip_rmse_mm,
         "confident_error_frames": report.confident_error_frames,
         "confident_error_longest": report.confident_error_longest,
+        "confident_error_flagged": report.confident_error_flagged,
+        "tip_frames": report.tip_frames,
+        "along_coverage_95": report.along_coverage_95,
+        "lateral_coverage_95": report.lateral_coverage_95,
     }
 
 
