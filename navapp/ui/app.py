@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navapp.guidance import tip_uncertainty_text
 from navapp.planning import demo_calibration_ras, demo_plan
 
 __all__ = ["HEADLESS_DEADLINE_S", "Demo", "display_available", "run_gui"]
@@ -394,6 +395,8 @@ class Demo:
                 f" {float(np.linalg.norm(latest.tip_lps - true_tip)):.2f} mm from the virtual"
                 f" needle's tip; {latest.time_ms:.1f} ms per frame"
             )
+            text, _ = tip_uncertainty_text(latest)
+            self.notes.append(f"tip uncertainty: {text}")
         if w.links.tracking.last_report:
             self.notes.append(f"robot's answer to the last NPOS: {w.links.tracking.last_report}")
         self._finish()
