@@ -57,14 +57,16 @@ def test_a_straight_needles_lateral_variance_grows_with_the_lever_arm():
 @pytest.fixture(scope="module")
 def thesis_run():
     """A thesis straight sequence with the robot's kinematic errors, tracked twice: with
-    the default void-tip offset uncertainty and with none."""
+    the default uncertainty and with the filter's covariance alone (no void-tip offset
+    error, no floor from the newest detection)."""
     sim = simulate_sequence(SimulationConfig(kinematic_errors=True, frames=60, seed=3))
-    default = [r for r in _track(sim, TrackerConfig())]
-    none = [r for r in _track(sim, TrackerConfig(void_tip_offset_sigma_mm=0.0))]
+    default = _track(sim, TrackerConfig())
+    alone = TrackerConfig(void_tip_offset_sigma_mm=0.0, lateral_sigma_from_detection=False)
+    none = _track(sim, alone)
     return sim, default, none
 
 
-def _track(sim, config):
+def _track(sim, config) -> list:
     tracker = NeedleTracker(sim.kinematics, config)
     return [tracker.step(f) for f in sim.frames]
 
@@ -83,7 +85,7 @@ def test_each_source_reports_its_own_uncertainty(thesis_run):
     assert all(r.tip_sigma_along_mm is None and r.tip_sigma_lateral_mm is None for r in lost)
 
 
-def test_the_offset_uncertainty_widens_the_interval_and_never_moves_the_tip(thesis_run):
+def test_the_systematic_terms_widen_the_interval_and_never_move_the_tip(thesis_run):
     _, default, none = thesis_run
     for a, b in zip(default, none, strict=True):
         assert a.status is b.status and a.tip_source is b.tip_source
@@ -92,7 +94,10 @@ def test_the_offset_uncertainty_widens_the_interval_and_never_moves_the_tip(thes
             continue
         np.testing.assert_array_equal(a.tip_lps, b.tip_lps)
         assert a.tip_sigma_along_mm >= b.tip_sigma_along_mm
-        assert a.tip_sigma_lateral_mm == b.tip_sigma_lateral_mm
+        assert a.tip_sigma_lateral_mm >= b.tip_sigma_lateral_mm
+    # after many frames the filter claims more than one detection can show
+    late = [(a, b) for a, b in zip(default[40:], none[40:], strict=True) if a.tip_lps is not None]
+    assert any(a.tip_sigma_lateral_mm > 1.2 * b.tip_sigma_lateral_mm for a, b in late)
     image_placed = [
         (a, b) for a, b in zip(default, none, strict=True) if a.tip_source is TipSource.IMAGE
     ]

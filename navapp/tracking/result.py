@@ -88,8 +88,8 @@ class TrackResult:
             end's once it is seen (None when lost). A tip placed by the robot's depth
             alone is worth millimetres even when the line is ``tracked``.
         tip_sigma_lateral_mm: one standard deviation (mm) of the tip across the
-            needle in the frame's plane, from the filter's shape covariance (None
-            when lost).
+            needle in the frame's plane, from the filter's shape covariance and
+            never below the newest accepted detection's alone (None when lost).
     """
 
     instance: int

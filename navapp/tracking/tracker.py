@@ -203,6 +203,12 @@ class TrackerConfig:
         void_tip_offset_sigma_mm (its standard error; it only widens the reported
         tip_sigma_along_mm, never moves the tip: uncalibrated 0.5 mm, the realistic
         simulation's void ending 0.5 mm short, see :meth:`_reported_along_variance`),
+        lateral_sigma_from_detection (on: the reported tip_sigma_lateral_mm is at least
+        that of the newest accepted detection of this plane alone, at the reported
+        tip; it widens the interval only. One needle's detections in one anatomy err
+        alike from frame to frame, so the filter's average over frames is no better
+        than one of them: with the filter's covariance alone the 95 % interval held
+        the lateral error in 62.4 % of realistic curved frames, seeds 0-9),
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
         well before the image moves the tip), min_visibility (signal needed beside
         the needle for its end to be visible).
@@ -386,6 +392,7 @@ class TrackerConfig:
     end_search_mm: float = 8.0
     void_tip_offset_mm: float = 0.0
     void_tip_offset_sigma_mm: float = 0.5
+    lateral_sigma_from_detection: bool = True
     sigma_end_floor_mm: float = 0.4
     band_step_s_mm: float = 0.704
     tip_step_s_mm: float = 0.352
@@ -513,6 +520,8 @@ class NeedleTracker:
         self._prior_key: tuple | None = None
         self._missed = 0
         self._accepted_any = False  # a detection has entered the filter
+        # (prior, (3, 3) covariance) of the newest detection the filter accepted
+        self._last_accepted_detection: tuple[PlanePrior, np.ndarray] | None = None
         self._frames = 0
         self._end_confirmed = False
         # the artifact ends seen before the confirmation
@@ -675,6 +684,7 @@ class NeedleTracker:
                 self._tip_history.append((s_kin, detection.pixels, prior))
             self._missed = 0
             self._accepted_any = True
+            self._last_accepted_detection = (prior, detection.covariance)
             status = TrackStatus.TRACKED
         else:
             self._missed += int(in_plane)
@@ -735,6 +745,9 @@ class NeedleTracker:
             direction = normalize(direction)  # raises
         model = self._model_of(shape, prior, kind)
         lateral_var = shape.lateral_variance(fused_arc, f.P)
+        last = self._last_accepted_detection
+        if self.config.lateral_sigma_from_detection and last is not None and last[0] is prior:
+            lateral_var = max(lateral_var, shape.lateral_variance(fused_arc, last[1]))
         along_var = self._reported_along_variance(along_var)
         return TrackResult.of(
             frame.instance,
