@@ -269,3 +269,32 @@ def test_simulate_then_track_then_evaluate_the_csv(tracker, with_track_command, 
     assert "tip error over" in capsys.readouterr().out
     report = json.loads(out_json.read_text())
     assert report["model"] == "arc" and report["tip_frames"] == 8
+
+
+def test_track_details_give_source_and_uncertainty_per_frame(
+    tracker, with_track_command, thesis_seq, tmp_path, capsys
+):
+    import csv as csv_module
+
+    from navapp.commands.track import DETAILS_HEADER
+
+    out, details = tmp_path / "results.csv", tmp_path / "details.csv"
+    assert main(["track", str(thesis_seq), "--out", str(out), "--details", str(details)]) == 0
+    assert f"wrote {out} and {details}" in capsys.readouterr().out
+    text = details.read_text()
+    assert text.splitlines()[0] == DETAILS_HEADER
+    rows = list(csv_module.DictReader(text.splitlines()))
+    results = read_results(out)
+    assert [int(r["instance"]) for r in rows] == [r.instance for r in results]
+    assert [r["status"] for r in rows] == [r.status for r in results]
+    for r in rows:
+        assert r["tip_source"] in ("kinematics", "image", "fused")
+        if r["status"] == "lost":
+            assert r["tip_sigma_along_mm"] == "" and r["tip_sigma_lateral_mm"] == ""
+        else:
+            assert 0.0 < float(r["tip_sigma_lateral_mm"]) < float(r["tip_sigma_along_mm"]) < 5.0
+    # the same file for both, or a folder: refused before any work, one clear line
+    for bad, words in ((str(out), "name the same file"), (str(tmp_path), "is a folder")):
+        assert main(["track", str(thesis_seq), "--out", str(out), "--details", bad]) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1
