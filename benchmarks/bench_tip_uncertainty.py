@@ -17,8 +17,10 @@ confident errors (frames reported ``tracked`` more than
 with a 95 % interval along the needle of at least that much (the tracker warned).
 
 Usage: ``python benchmarks/bench_tip_uncertainty.py [--seeds 0 ... 39] [--jobs 2]
-[--only NAME ...] [--offset-sigma MM]`` (``--offset-sigma 0``: the filter's variance
-alone, without the void-tip offset's error); prints a markdown table and writes
+[--only NAME ...] [--offset-sigma MM | --calibration-seeds 1000 ...]``
+(``--offset-sigma 0``: the filter's variance alone, without the void-tip offset's
+error; ``--calibration-seeds``: each configuration calibrated first on phantom runs of
+those seeds, with the offset's standard error the calibration gives); prints a markdown table and writes
 ``benchmarks/results/tip_uncertainty.json``.
 """
 
@@ -39,11 +41,12 @@ from multiprocessing import Pool  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from _common import write_results  # noqa: E402
-from bench_tracker_seeds import run_seed  # noqa: E402
+from bench_tracker_seeds import calibrate_on, run_seed  # noqa: E402
 
 # bench_tracking also puts the repository and benchmarks/ on sys.path.
 from bench_tracking import HERE, machine_info  # noqa: E402
 
+from navapp.errors import InputError  # noqa: E402
 from navapp.tracking.evaluation import CONFIDENT_ERROR_MM  # noqa: E402
 from navapp.tracking.simulator import SimulationConfig  # noqa: E402
 from navapp.tracking.tracker import TrackerConfig  # noqa: E402
@@ -136,12 +139,24 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="TrackerConfig.void_tip_offset_sigma_mm (default: the tracker's, 0.5 mm)",
     )
+    ap.add_argument(
+        "--calibration-seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="calibrate each configuration first on phantom runs of these seeds (its "
+        "offset and standard error, as navapp calibrate does); default: uncalibrated",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tip_uncertainty.json"))
     args = ap.parse_args(argv)
     if args.jobs < 1 or args.frames < 1:
         ap.error("--jobs and --frames must be at least 1")
     if args.offset_sigma is not None and not args.offset_sigma >= 0:
         ap.error("--offset-sigma must be a number of millimetres >= 0")
+    if args.calibration_seeds and args.offset_sigma is not None:
+        ap.error("--offset-sigma and --calibration-seeds both set the offset's error: use one")
+    if args.calibration_seeds and set(args.calibration_seeds) & set(args.seeds):
+        ap.error("--calibration-seeds must not be test seeds")
     tracker_config = TrackerConfig()
     if args.offset_sigma is not None:
         tracker_config = TrackerConfig(void_tip_offset_sigma_mm=args.offset_sigma)
@@ -150,13 +165,44 @@ def main(argv: list[str] | None = None) -> int:
         known = "; ".join(c[0] for c in CONFIGURATIONS)
         ap.error(f"--only matches no configuration (known: {known})")
     started = time.perf_counter()
+    import cv2
+
+    # calibrating here runs OpenCV before the pool forks: with its thread pool started,
+    # a forked worker can wait forever on a lock another thread held
+    cv2.setNumThreads(1)
+    configs, calibrations = {}, {}
     with tempfile.TemporaryDirectory(prefix="navapp-uncertainty-") as tmp:
+        for i, (name, base) in enumerate(configurations):
+            configs[name] = tracker_config
+            if not args.calibration_seeds:
+                continue
+            folder = Path(tmp) / f"calibration_{i}"
+            try:
+                cal = calibrate_on(base, args.calibration_seeds, args.frames, folder)
+            except InputError as exc:
+                calibrations[name] = {"refused": str(exc)}
+                print(f"{name}: calibration refused: {exc}", file=sys.stderr)
+                continue
+            finally:
+                shutil.rmtree(folder, ignore_errors=True)
+            configs[name] = cal.tracker_config(tracker_config)
+            calibrations[name] = {
+                "void_tip_offset_mm": cal.void_tip_offset_mm,
+                "void_tip_offset_sigma_mm": cal.offset_sigma_mm,
+                "ci95_mm": list(cal.ci95_mm),
+            }
+            print(
+                f"{name}: calibrated offset {cal.void_tip_offset_mm:+.3f} mm, standard error "
+                f"{cal.offset_sigma_mm:.3f} mm",
+                file=sys.stderr,
+                flush=True,
+            )
         jobs = [
             (
                 name,
                 replace(base, frames=args.frames, seed=seed),
                 str(Path(tmp) / f"{i}_{seed}"),
-                tracker_config,
+                configs[name],
             )
             for i, (name, base) in enumerate(configurations)
             for seed in args.seeds
@@ -174,12 +220,18 @@ def main(argv: list[str] | None = None) -> int:
         "frames_per_sequence": args.frames,
         "seeds": args.seeds,
         "void_tip_offset_sigma_mm": tracker_config.void_tip_offset_sigma_mm,
+        "calibration_seeds": args.calibration_seeds,
         "confident_error_mm": CONFIDENT_ERROR_MM,
         "configurations": {},
     }
     lines = [
-        f"\n({len(args.seeds)} seeds of {args.frames} frames per configuration, uncalibrated; "
-        "coverage over the visible frames with a tip, 95 % expected)\n",
+        f"\n({len(args.seeds)} seeds of {args.frames} frames per configuration, "
+        + (
+            f"calibrated on seeds {args.calibration_seeds}; "
+            if args.calibration_seeds
+            else "uncalibrated; "
+        )
+        + "coverage over the visible frames with a tip, 95 % expected)\n",
         "| configuration | frames | along the needle | worst seed along | across the needle "
         f"| confident errors (> {CONFIDENT_ERROR_MM:g} mm) | of which warned "
         f"(95 % interval >= {CONFIDENT_ERROR_MM:g} mm) |",
@@ -189,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
         mine = [r for r in rows if r["configuration"] == name]
         summary = summarise(mine)
         out["configurations"][name] = {"summary": summary, "per_seed": mine}
+        if name in calibrations:
+            out["configurations"][name]["calibration"] = calibrations[name]
         lines.append(
             f"| {name} | {summary['tip_frames']} | {_pct(summary['along_coverage_95'])} "
             f"| {_pct(summary['worst_seed_along_coverage_95'])} "

@@ -48,7 +48,28 @@ def test_a_short_run_scores_every_configuration(tmp_path, capsys, load_benchmark
 
 def test_refuses_bad_options(load_benchmark):
     bench = load_benchmark("bench_tip_uncertainty")
-    for args in (["--jobs", "0"], ["--only", "nothing like it"], ["--offset-sigma", "-1"]):
+    for args in (
+        ["--jobs", "0"],
+        ["--only", "nothing like it"],
+        ["--offset-sigma", "-1"],
+        ["--seeds", "3", "--calibration-seeds", "3"],
+        ["--offset-sigma", "0.1", "--calibration-seeds", "1000"],
+    ):
         with pytest.raises(SystemExit) as exc:
             bench.main(args)
         assert exc.value.code == 2
+
+
+@pytest.mark.slow
+def test_a_calibrated_run_gives_each_configuration_its_offset_and_error(tmp_path, load_benchmark):
+    bench = load_benchmark("bench_tip_uncertainty")
+    out = tmp_path / "calibrated.json"
+    args = ["--seeds", "0", "--frames", "40", "--only", "realistic straight"]
+    args += ["--calibration-seeds", "1000", "--out", str(out)]
+    assert bench.main(args) == 0  # two worker processes after calibrating here
+    data = json.loads(out.read_text())
+    assert data["calibration_seeds"] == [1000]
+    cal = data["configurations"]["realistic straight"]["calibration"]
+    # the realistic void ends 0.5 mm short of the tip
+    assert -0.8 < cal["void_tip_offset_mm"] < -0.2
+    assert cal["void_tip_offset_sigma_mm"] >= 0.1

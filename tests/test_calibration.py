@@ -15,12 +15,16 @@ from navapp.cli import main
 from navapp.errors import InputError
 from navapp.sequence import TrackingSequence
 from navapp.tracking.calibration import (
+    CALIBRATED_OFFSET_SIGMA_FLOOR_MM,
     CALIBRATION_FORMAT,
+    SequenceCalibration,
+    VoidTipCalibration,
     along_tip_errors,
     calibrate_void_tip_offset,
     format_calibration,
     parse_tip_offset,
     read_calibration,
+    read_calibration_file,
     write_calibration,
 )
 from navapp.tracking.evaluation import evaluate
@@ -107,6 +111,28 @@ def test_several_sequences_pool_their_frames(past, tmp_path):
     assert str(other.folder) in format_calibration(cal)
 
 
+def _calibration(ci95, medians):
+    parts = tuple(SequenceCalibration(f"seq{i}", 220, 180, m) for i, m in enumerate(medians))
+    return VoidTipCalibration(-0.4, 0.2, ci95, 180 * len(medians), 0.0, 20, parts)
+
+
+def test_the_offsets_standard_error_for_the_trackers_intervals():
+    # one sequence: the bootstrap interval alone, at least the floor
+    wide = _calibration((-0.596, -0.204), [-0.4])  # half width 0.196: 1.96 x 0.1
+    assert wide.offset_sigma_mm == pytest.approx(0.1, abs=1e-5)
+    wider = _calibration((-0.792, -0.008), [-0.4])
+    assert wider.offset_sigma_mm == pytest.approx(0.2, abs=1e-5)
+    narrow = _calibration((-0.45, -0.35), [-0.4])
+    assert narrow.offset_sigma_mm == CALIBRATED_OFFSET_SIGMA_FLOOR_MM
+    # several: the spread of their medians adds in quadrature (sd 0.3 here)
+    spread = _calibration((-0.792, -0.008), [-0.7, -0.4, -0.1])
+    assert spread.offset_sigma_mm == pytest.approx(np.hypot(0.2, 0.3), abs=1e-5)
+    config = spread.tracker_config()
+    assert config.void_tip_offset_mm == -0.4
+    assert config.void_tip_offset_sigma_mm == pytest.approx(spread.offset_sigma_mm)
+    assert "standard error given to the tracker's intervals: 0.361 mm" in format_calibration(spread)
+
+
 def test_refuses_a_sequence_without_truth(past, tmp_path):
     folder = tmp_path / "no_truth"
     shutil.copytree(past.folder, folder)
@@ -158,6 +184,15 @@ def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
     assert data["format"] == CALIBRATION_FORMAT
     assert data["frames_used"] == calibrations[-0.5].frames_used
     assert read_calibration(path) == calibrations[-0.5].void_tip_offset_mm
+    assert read_calibration_file(path) == (
+        calibrations[-0.5].void_tip_offset_mm,
+        calibrations[-0.5].offset_sigma_mm,
+    )
+    # a file written before the standard error was stored still reads, without one
+    del data["void_tip_offset_sigma_mm"]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(data))
+    assert read_calibration_file(old) == (calibrations[-0.5].void_tip_offset_mm, None)
     bad = tmp_path / "bad.json"
     for text, message in (
         ("not json", "not JSON"),
@@ -167,6 +202,16 @@ def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
         (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": NaN}}', "finite"),
         (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": true}}', "a number"),
         (f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 40}}', "beyond"),
+        (
+            f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 0.5, '
+            '"void_tip_offset_sigma_mm": -0.1}',
+            "'void_tip_offset_sigma_mm': a standard error cannot be negative",
+        ),
+        (
+            f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 0.5, '
+            '"void_tip_offset_sigma_mm": "small"}',
+            "'void_tip_offset_sigma_mm': expected a number",
+        ),
     ):
         bad.write_text(text)
         with pytest.raises(InputError, match=message):
@@ -294,3 +339,19 @@ def test_realistic_phantom_run_recovers_the_simulators_offset(tmp_path):
     assert cal.void_tip_offset_mm == pytest.approx(-0.5, abs=0.15)  # measured -0.459
     assert cal.frames_used >= 100
     assert abs(cal.residual_bias_mm) < 0.1  # measured +0.04
+
+
+def test_a_calibration_file_gives_the_tracker_its_offset_and_standard_error(calibrations, tmp_path):
+    from argparse import Namespace
+
+    from navapp.commands.tracking import tracker_config_from_args
+
+    cal = calibrations[-0.5]
+    path = write_calibration(tmp_path / "cal.json", cal)
+    config = tracker_config_from_args(Namespace(tip_offset=None, calibration=str(path)))
+    assert config.void_tip_offset_mm == cal.void_tip_offset_mm
+    assert config.void_tip_offset_sigma_mm == cal.offset_sigma_mm
+    # a typed offset has no known error: the intervals keep the uncalibrated default
+    typed = tracker_config_from_args(Namespace(tip_offset="-0.4", calibration=None))
+    assert typed.void_tip_offset_mm == -0.4
+    assert typed.void_tip_offset_sigma_mm == TrackerConfig().void_tip_offset_sigma_mm

@@ -51,17 +51,21 @@ def add_tip_offset_arguments(parser) -> None:
 def tracker_config_from_args(args):
     """The ``TrackerConfig`` of ``--tip-offset`` / ``--calibration``, or None for the
     default tuning. Raises InputError for a bad value, file, or both options at once."""
-    from navapp.tracking.calibration import parse_tip_offset, read_calibration
+    from navapp.tracking.calibration import parse_tip_offset, read_calibration_file
+    from navapp.tracking.tracker import TrackerConfig
 
     text, path = getattr(args, "tip_offset", None), getattr(args, "calibration", None)
     if text is not None and path is not None:
         raise InputError("--tip-offset and --calibration both give the offset: use one")
     if text is None and path is None:
         return None
-    offset = parse_tip_offset(text) if text is not None else read_calibration(path)
-    from navapp.tracking.tracker import TrackerConfig
-
-    return TrackerConfig(void_tip_offset_mm=offset)
+    if text is not None:
+        # a typed offset comes without its error: the intervals keep the default's
+        return TrackerConfig(void_tip_offset_mm=parse_tip_offset(text))
+    offset, sigma = read_calibration_file(path)
+    if sigma is None:
+        return TrackerConfig(void_tip_offset_mm=offset)
+    return TrackerConfig(void_tip_offset_mm=offset, void_tip_offset_sigma_mm=sigma)
 
 
 # ------------------------------------------------------------------- outputs

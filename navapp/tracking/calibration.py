@@ -60,6 +60,7 @@ from navapp.tracking.result import TipSource, TrackResult, TrackStatus
 from navapp.tracking.tracker import TrackerConfig, track_sequence
 
 __all__ = [
+    "CALIBRATED_OFFSET_SIGMA_FLOOR_MM",
     "CALIBRATION_FORMAT",
     "MAX_TIP_OFFSET_MM",
     "SequenceCalibration",
@@ -70,6 +71,7 @@ __all__ = [
     "format_calibration",
     "parse_tip_offset",
     "read_calibration",
+    "read_calibration_file",
     "write_calibration",
 ]
 
@@ -78,6 +80,13 @@ CALIBRATION_FORMAT = "navapp-void-tip-calibration/1"
 #: Offsets beyond this (mm, either sign) are refused: a void never ends a centimetre
 #: away from the tip, and the tracker's tip search would not reach it.
 MAX_TIP_OFFSET_MM = 10.0
+#: The least standard error (mm) a calibration gives its offset for the tracker's
+#: reported intervals (``TrackerConfig.void_tip_offset_sigma_mm``). A bootstrap
+#: interval sees only the phantom runs measured; the offset moves more than that
+#: between runs: three realistic straight phantom seeds (1000-1002) spread by
+#: 0.044 mm (sd), and on test seeds 5-39 tracked with seed 1000's offset the tips the
+#: image placed were still +0.08 (straight) and +0.12 mm (curved) long in the median.
+CALIBRATED_OFFSET_SIGMA_FLOOR_MM = 0.1
 #: The tip sources whose position along the needle came from the image's void end.
 IMAGE_SOURCES = (TipSource.IMAGE, TipSource.FUSED)
 
@@ -132,14 +141,32 @@ class VoidTipCalibration:
     residual_bias_mm: float | None = None
     residual_frames: int = 0
 
+    @property
+    def offset_sigma_mm(self) -> float:
+        """The offset's standard error (mm) for the tracker's reported intervals: the
+        bootstrap interval's (its half width / 1.96) and, with two or more sequences,
+        the spread of their medians (sd), in quadrature; at least
+        :data:`CALIBRATED_OFFSET_SIGMA_FLOOR_MM`."""
+        lo, hi = self.ci95_mm
+        variance = ((hi - lo) / (2.0 * 1.959963984540054)) ** 2
+        medians = [s.median_mm for s in self.sequences if s.median_mm is not None]
+        if len(medians) >= 2:
+            variance += float(np.var(medians, ddof=1))
+        return max(math.sqrt(variance), CALIBRATED_OFFSET_SIGMA_FLOOR_MM)
+
     def tracker_config(self, base: TrackerConfig | None = None) -> TrackerConfig:
-        """``base`` (default tuning when None) with this offset."""
-        return replace(base or TrackerConfig(), void_tip_offset_mm=self.void_tip_offset_mm)
+        """``base`` (default tuning when None) with this offset and its standard error."""
+        return replace(
+            base or TrackerConfig(),
+            void_tip_offset_mm=self.void_tip_offset_mm,
+            void_tip_offset_sigma_mm=self.offset_sigma_mm,
+        )
 
     def to_dict(self) -> dict:
         return {
             "format": CALIBRATION_FORMAT,
             "void_tip_offset_mm": self.void_tip_offset_mm,
+            "void_tip_offset_sigma_mm": self.offset_sigma_mm,
             "spread_mm": self.spread_mm,
             "ci95_mm": list(self.ci95_mm),
             "frames_used": self.frames_used,
@@ -315,6 +342,7 @@ def format_calibration(calibration: VoidTipCalibration) -> str:
         "frames a block)",
         f"frames used: {c.frames_used} of {total} (tracked, tip from the void's end, "
         "needle visible)",
+        f"standard error given to the tracker's intervals: {c.offset_sigma_mm:.3f} mm",
     ]
     if c.base_offset_mm:
         lines.append(f"measured on runs with offset {c.base_offset_mm:+.3f} mm")
@@ -365,11 +393,20 @@ def write_calibration(path: str | Path, calibration: VoidTipCalibration) -> Path
 
 
 def read_calibration(path: str | Path) -> float:
-    """The void-tip offset (mm) stored in a calibration JSON file.
+    """The void-tip offset (mm) stored in a calibration JSON file
+    (:func:`read_calibration_file`'s first value)."""
+    return read_calibration_file(path)[0]
+
+
+def read_calibration_file(path: str | Path) -> tuple[float, float | None]:
+    """(void-tip offset mm, its standard error mm or None) stored in a calibration
+    JSON file.
 
     Needs the ``format`` field :data:`CALIBRATION_FORMAT` and a finite
-    ``void_tip_offset_mm`` within :data:`MAX_TIP_OFFSET_MM`; InputError naming the
-    file and field otherwise.
+    ``void_tip_offset_mm`` within :data:`MAX_TIP_OFFSET_MM`; ``void_tip_offset_sigma_mm``
+    is optional (None: a file written before it was stored), a finite number from 0
+    to :data:`MAX_TIP_OFFSET_MM` when present; InputError naming the file and field
+    otherwise.
     """
     path = Path(path)
     try:
@@ -388,4 +425,11 @@ def read_calibration(path: str | Path) -> float:
         )
     if "void_tip_offset_mm" not in data:
         raise InputError(f"{path}: missing field 'void_tip_offset_mm'")
-    return check_tip_offset(data["void_tip_offset_mm"], f"{path}: field 'void_tip_offset_mm'")
+    offset = check_tip_offset(data["void_tip_offset_mm"], f"{path}: field 'void_tip_offset_mm'")
+    sigma = data.get("void_tip_offset_sigma_mm")
+    if sigma is not None:
+        field = f"{path}: field 'void_tip_offset_sigma_mm'"
+        sigma = check_tip_offset(sigma, field)
+        if sigma < 0:
+            raise InputError(f"{field}: a standard error cannot be negative, got {sigma:g}")
+    return offset, sigma
