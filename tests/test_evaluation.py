@@ -192,11 +192,19 @@ def test_plots_are_written_as_pngs(straight, curved, tmp_path):
         results = _results_from_truth(
             sim, seq, 0.3, model_delta=(1.0,) * len(sim.true_model.params)
         )
+        if sim is curved[0]:  # results carrying the tracker's uncertainty add a figure
+            from dataclasses import replace
+
+            results = [
+                replace(r, tip_sigma_along_mm=0.2, tip_sigma_lateral_mm=0.1) for r in results
+            ]
         report = evaluate(seq, results)
         out = tmp_path / sim.true_model.kind
         written = write_plots(report, out)
         names = {p.name for p in written}
         expected = {"tip_error_scatter.png", "tip_error_frames.png", "time_vs_depth.png"}
+        if sim is curved[0]:
+            expected.add("tip_along_interval.png")
         expected |= (
             {"error_rho_px.png", "error_theta_deg.png"}
             if sim.true_model.kind == "line"

@@ -715,6 +715,30 @@ def write_plots(report: EvaluationReport, folder: str | Path) -> list[Path]:
     fig.tight_layout()
     save(fig, "tip_error_frames.png")
 
+    # the signed error along the needle inside the tracker's 95 % interval (TrackResults)
+    with_sigma = [
+        f for f in frames if f.tip_along_mm is not None and f.tip_sigma_along_mm is not None
+    ]
+    if with_sigma:
+        fig = Figure(figsize=(7, 4))
+        ax = fig.add_subplot()
+        inst = np.array([f.instance for f in with_sigma])
+        along = np.array([f.tip_along_mm for f in with_sigma])
+        half = Z_95 * np.array([f.tip_sigma_along_mm for f in with_sigma])
+        ax.fill_between(inst, -half, half, color="c", alpha=0.35, lw=0, label="95 % interval")
+        ax.plot(inst, along, "k-", lw=1.0, label="error along the needle")
+        outside = np.abs(along) > half
+        if outside.any():
+            ax.plot(inst[outside], along[outside], "r.", ms=4, label="outside the interval")
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        held = _percent(report.along_coverage_95)
+        ax.set_xlabel("frame (instance)")
+        ax.set_ylabel("tip error along the needle [mm] (> 0 past the tip)")
+        ax.set_title(f"tip along the needle and its reported 95 % interval (held {held})")
+        ax.legend(loc="best", fontsize=8)
+        fig.tight_layout()
+        save(fig, "tip_along_interval.png")
+
     fig = Figure(figsize=(7, 4))
     ax = fig.add_subplot()
     depth_px = np.array([f.depth_mm for f in frames]) / report.pixel_spacing_mm
