@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmarks (bench_igtl, bench_robot, bench_scene, bench_ui).
+"""Helpers shared by the benchmarks (bench_igtl, bench_robot, bench_scene, bench_ui, and
+the seed sweeps' worker pool).
 
 Imported as ``_common`` by scripts run from ``benchmarks/`` (their folder is on
 ``sys.path``). Timings are in milliseconds in the summaries.
@@ -15,6 +16,34 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+class _InProcess:
+    """``Pool``'s ``imap`` in this process (one worker)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @staticmethod
+    def imap(function, items):
+        return map(function, items)
+
+
+def run_jobs(function, jobs: list, workers: int, every: int = 10) -> list:
+    """``function`` over ``jobs`` in ``workers`` processes (in this one for 1), results
+    in job order; prints ``i/n sequences`` on standard error every ``every`` jobs."""
+    from multiprocessing import Pool
+
+    rows = []
+    with Pool(workers) if workers > 1 else _InProcess() as pool:
+        for i, row in enumerate(pool.imap(function, jobs), 1):
+            rows.append(row)
+            if i % every == 0 or i == len(jobs):
+                print(f"{i}/{len(jobs)} sequences", file=sys.stderr, flush=True)
+    return rows
 
 
 def summarise(samples_s: list[float]) -> dict:

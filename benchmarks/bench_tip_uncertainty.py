@@ -37,11 +37,10 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
-from multiprocessing import Pool  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from _common import write_results  # noqa: E402
-from bench_tracker_seeds import calibrate_on, run_seed  # noqa: E402
+from _common import run_jobs, write_results  # noqa: E402
+from bench_tracker_seeds import calibrate_on, run_seed_once  # noqa: E402
 
 # bench_tracking also puts the repository and benchmarks/ on sys.path.
 from bench_tracking import HERE, machine_info  # noqa: E402
@@ -61,16 +60,10 @@ CONFIGURATIONS = (
 
 
 def _run(job: tuple) -> dict:
-    """One (configuration name, simulation, folder, tracker config) job: ``run_seed``
-    without the peer."""
+    """One (configuration name, simulation, folder, tracker config) job:
+    :func:`run_seed_once`."""
     name, cfg, folder, tracker_config = job
-    import cv2
-
-    cv2.setNumThreads(1)
-    try:
-        row = run_seed(cfg, Path(folder), False, False, config=tracker_config)
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)  # 150 MB of DICOM per sequence
+    row = run_seed_once(cfg, Path(folder), tracker_config)
     return {"configuration": name, **{k: row[k] for k in SEED_KEYS}}
 
 
@@ -107,20 +100,6 @@ def summarise(rows: list[dict]) -> dict:
         "confident_error_frames": sum(r["confident_error_frames"] for r in rows),
         "confident_error_flagged": sum(r["confident_error_flagged"] for r in rows),
     }
-
-
-class _InProcess:
-    """``Pool``'s ``imap`` in this process (``--jobs 1``)."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    @staticmethod
-    def imap(function, items):
-        return map(function, items)
 
 
 def _pct(v) -> str:
@@ -207,12 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             for i, (name, base) in enumerate(configurations)
             for seed in args.seeds
         ]
-        rows = []
-        with Pool(args.jobs) if args.jobs > 1 else _InProcess() as pool:
-            for i, row in enumerate(pool.imap(_run, jobs), 1):
-                rows.append(row)
-                if i % 10 == 0 or i == len(jobs):
-                    print(f"{i}/{len(jobs)} sequences", file=sys.stderr, flush=True)
+        rows = run_jobs(_run, jobs, args.jobs)
     out: dict = {
         "benchmark": "tip_uncertainty",
         "command": "python benchmarks/bench_tip_uncertainty.py " + " ".join(argv or sys.argv[1:]),

@@ -29,17 +29,15 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
-from multiprocessing import Pool  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import write_results  # noqa: E402
-from bench_tracker_seeds import run_seed  # noqa: E402
+from _common import run_jobs, write_results  # noqa: E402
+from bench_tracker_seeds import run_seed_once  # noqa: E402
 
 # bench_tracking also puts the repository and benchmarks/ on sys.path.
 from bench_tracking import HERE, SEQUENCES, TARGETS, machine_info  # noqa: E402
@@ -53,16 +51,9 @@ CONFIGURATIONS = tuple(
 
 
 def _run(job: tuple) -> dict:
-    """One (configuration name, config, folder) job: ``run_seed`` without the peer."""
+    """One (configuration name, config, folder) job: :func:`run_seed_once`."""
     name, cfg, folder = job
-    import cv2
-
-    cv2.setNumThreads(1)
-    try:
-        row = run_seed(cfg, Path(folder), with_peer=False, interleave=False)
-    finally:
-        # 150 MB of DICOM per 220-frame sequence: a whole grid would fill the disk
-        shutil.rmtree(folder, ignore_errors=True)
+    row = run_seed_once(cfg, Path(folder))
     return {
         "configuration": name,
         "depth_bias_mm": cfg.depth_bias_mm,
@@ -103,20 +94,6 @@ def summarise_cell(rows: list[dict], target_mm: float, run_frames: int) -> dict:
         "seeds_with_confident_run": sum(r["confident_error_longest"] >= run_frames for r in rows),
         "invisible_tracked": int(sum(r["invisible_tracked"] for r in rows)),
     }
-
-
-class _InProcess:
-    """``Pool``'s ``imap`` in this process (``--jobs 1``)."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    @staticmethod
-    def imap(function, items):
-        return map(function, items)
 
 
 def _f(v, fmt=".3f"):
@@ -176,12 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                         )
                         folder = Path(tmp) / f"{name.replace(' ', '_')}_{bias:+g}_{scale:+g}_{seed}"
                         jobs.append((name, cfg, str(folder)))
-        rows = []
-        with Pool(args.jobs) if args.jobs > 1 else _InProcess() as pool:
-            for i, row in enumerate(pool.imap(_run, jobs), 1):
-                rows.append(row)
-                if i % 10 == 0 or i == len(jobs):
-                    print(f"{i}/{len(jobs)} sequences", file=sys.stderr, flush=True)
+        rows = run_jobs(_run, jobs, args.jobs)
     tables = []
     for name, _, target in configurations:
         cells = []

@@ -61,6 +61,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -145,6 +146,17 @@ def run_seed(
             "void_tip_offset_mm": calibrated.void_tip_offset_mm,
         }
     return row
+
+
+def run_seed_once(cfg: SimulationConfig, folder: Path, config: TrackerConfig | None = None):
+    """:func:`run_seed` without the peer in a worker process (OpenCV on one thread),
+    the sequence folder deleted afterwards: 150 MB of DICOM per 220-frame sequence, so
+    a sweep of hundreds would fill the disk."""
+    cv2.setNumThreads(1)
+    try:
+        return run_seed(cfg, Path(folder), with_peer=False, interleave=False, config=config)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _scores(seq: TrackingSequence, results) -> dict:
