@@ -344,10 +344,8 @@ def _uncertainty_ellipse_px(geometry, update: GuidanceUpdate):
     columns toward the rows) of the tip's 95 % interval in the frame, or None when the
     result carries no uncertainty. The along axis is the needle's direction projected
     into the plane (shorter when the needle leaves the plane); at least one pixel each."""
-    r = update.result
-    if r.tip_sigma_along_mm is None or r.tip_sigma_lateral_mm is None:
-        return None
-    if update.direction_lps is None:
+    interval = update.tip_interval_mm
+    if interval is None or update.direction_lps is None:
         return None
     sr, sc = (float(v) for v in geometry.pixel_spacing)
     d = np.asarray(update.direction_lps, dtype=np.float64)
@@ -356,8 +354,8 @@ def _uncertainty_ellipse_px(geometry, update: GuidanceUpdate):
     in_plane_px = math.hypot(du, dv)
     if not math.isfinite(in_plane_px) or in_plane_px < 1e-9:
         return None
-    along = max(Z_95 * r.tip_sigma_along_mm * in_plane_px, 1.0)
-    across = max(Z_95 * r.tip_sigma_lateral_mm / (0.5 * (sr + sc)), 1.0)
+    along = max(interval[0] * in_plane_px, 1.0)
+    across = max(interval[1] / (0.5 * (sr + sc)), 1.0)
     return (along, across), math.degrees(math.atan2(dv, du))
 
 

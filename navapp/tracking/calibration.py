@@ -56,7 +56,7 @@ import numpy as np
 
 from navapp.errors import InputError
 from navapp.sequence import TrackingSequence
-from navapp.tracking.result import TipSource, TrackResult, TrackStatus
+from navapp.tracking.result import Z_95, TipSource, TrackResult, TrackStatus
 from navapp.tracking.tracker import TrackerConfig, track_sequence
 
 __all__ = [
@@ -148,7 +148,7 @@ class VoidTipCalibration:
         the spread of their medians (sd), in quadrature; at least
         :data:`CALIBRATED_OFFSET_SIGMA_FLOOR_MM`."""
         lo, hi = self.ci95_mm
-        variance = ((hi - lo) / (2.0 * 1.959963984540054)) ** 2
+        variance = ((hi - lo) / (2.0 * Z_95)) ** 2
         medians = [s.median_mm for s in self.sequences if s.median_mm is not None]
         if len(medians) >= 2:
             variance += float(np.var(medians, ddof=1))
