@@ -172,15 +172,22 @@ def _scores(seq: TrackingSequence, results) -> dict:
     }
 
 
-def calibrate_on(base: SimulationConfig, seeds: list[int], frames: int, folder: Path):
-    """The void-tip calibration measured on phantom sequences of ``base`` (one per seed)."""
+def calibrate_on(
+    base: SimulationConfig,
+    seeds: list[int],
+    frames: int,
+    folder: Path,
+    config: TrackerConfig | None = None,
+):
+    """The void-tip calibration measured on phantom sequences of ``base`` (one per seed),
+    tracked with ``config`` (the default tuning when None)."""
     sequences = []
     for seed in seeds:
         cfg = replace(base, frames=frames, seed=seed)
         sequences.append(
             TrackingSequence.open(simulate_sequence(cfg).write(folder / f"seed_{seed}"))
         )
-    return calibrate_void_tip_offset(sequences)
+    return calibrate_void_tip_offset(sequences, config=config)
 
 
 def _f(v, fmt=".3f"):
@@ -196,41 +203,52 @@ def _time_cells(r: dict) -> str:
     )
 
 
-def parse_simulation_overrides(items: list[str]) -> dict:
-    """``["NAME=VALUE", ...]`` to SimulationConfig field values of the field's type;
-    ValueError naming the item when the field is unknown or the value does not parse."""
-    defaults = SimulationConfig()
-    # the seed, the length and the needle's kind have their own options or name the
-    # configuration itself
+def _parse_overrides(items: list[str], cls, option: str, skip: tuple = ()) -> dict:
+    """``["NAME=VALUE", ...]`` to values of the dataclass ``cls``'s fields, of the field's
+    type (bool, int or float); ValueError naming ``option`` and the item when the field
+    is unknown or the value does not parse."""
+    defaults = cls()
     types = {
         f.name: type(getattr(defaults, f.name))
-        for f in fields(SimulationConfig)
-        if f.name not in ("seed", "frames", "curved")
+        for f in fields(cls)
+        if f.name not in skip and type(getattr(defaults, f.name)) in (bool, int, float)
     }
     out = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or name not in types:
             known = ", ".join(sorted(types))
-            raise ValueError(f"--simulate {item!r}: expected NAME=VALUE with NAME one of {known}")
+            raise ValueError(f"{option} {item!r}: expected NAME=VALUE with NAME one of {known}")
         kind = types[name]
         try:
             if kind is bool:
                 if text.lower() not in ("true", "false", "1", "0"):
                     raise ValueError(text)
                 value = text.lower() in ("true", "1")
-            elif kind in (int, float):
+            else:
                 value = kind(text)
                 if kind is float and not math.isfinite(value):
                     raise ValueError(text)
-            else:
-                raise ValueError(f"field of type {kind.__name__}")
         except ValueError:
             raise ValueError(
-                f"--simulate {item!r}: {text!r} is not a valid {kind.__name__} for {name}"
+                f"{option} {item!r}: {text!r} is not a valid {kind.__name__} for {name}"
             ) from None
         out[name] = value
     return out
+
+
+def parse_simulation_overrides(items: list[str]) -> dict:
+    """``["NAME=VALUE", ...]`` to SimulationConfig field values of the field's type;
+    ValueError naming the item when the field is unknown or the value does not parse."""
+    # the seed, the length and the needle's kind have their own options or name the
+    # configuration itself
+    return _parse_overrides(items, SimulationConfig, "--simulate", ("seed", "frames", "curved"))
+
+
+def parse_tracker_overrides(items: list[str]) -> dict:
+    """``["NAME=VALUE", ...]`` to TrackerConfig field values (bool, int or float fields);
+    ValueError naming the item when the field is unknown or the value does not parse."""
+    return _parse_overrides(items, TrackerConfig, "--tracker")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -266,12 +284,22 @@ def main(argv: list[str] | None = None) -> int:
         help="SimulationConfig fields changed in every configuration and its calibration "
         "phantoms (a sensitivity run), e.g. void_tip_offset_mm=0.5",
     )
+    ap.add_argument(
+        "--tracker",
+        nargs="+",
+        default=[],
+        metavar="NAME=VALUE",
+        help="TrackerConfig fields changed for every run, calibration included (an A/B run "
+        "of a tuning), e.g. sigma_depth_scale=0",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tracker_seeds.json"))
     args = ap.parse_args(argv)
     try:
         overrides = parse_simulation_overrides(args.simulate)
+        tuning = parse_tracker_overrides(args.tracker)
     except ValueError as exc:
         ap.error(str(exc))
+    tracker_config = replace(TrackerConfig(), **tuning) if tuning else None
     shared = sorted(set(args.calibration_seeds) & set(args.seeds))
     if shared:
         ap.error(f"calibration seeds {shared} are also test seeds")
@@ -288,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         "calibration_seeds": args.calibration_seeds,
         "calibration_frames": args.calibration_frames,
         "simulation_overrides": overrides,
+        "tracker_overrides": tuning,
         "configurations": {},
     }
     tables = []
@@ -305,12 +334,13 @@ def main(argv: list[str] | None = None) -> int:
                         args.calibration_seeds,
                         args.calibration_frames,
                         Path(tmp) / f"{name.replace(' ', '_')}_calibration",
+                        tracker_config,
                     )
                 except InputError as exc:
                     refused = str(exc)
                     print(f"{name:20s} calibration refused: {exc}", file=sys.stderr)
             if calibration is not None:
-                calibrated = calibration.tracker_config()
+                calibrated = calibration.tracker_config(tracker_config)
                 print(
                     f"{name:20s} calibration on seed {cal_seeds}: offset "
                     f"{calibration.void_tip_offset_mm:+.3f} mm ({calibration.frames_used} frames)",
@@ -321,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             for seed in args.seeds:
                 cfg = replace(base, frames=args.frames, seed=seed)
                 folder = Path(tmp) / f"{name.replace(' ', '_')}_{seed}"
-                r = run_seed(cfg, folder, with_peer, args.interleave, calibrated)
+                r = run_seed(cfg, folder, with_peer, args.interleave, calibrated, tracker_config)
                 rows.append(r)
                 cal_note = (
                     f", calibrated {_f(r['calibrated']['tip_rmse_mm'])} mm" if calibrated else ""

@@ -50,6 +50,19 @@ def test_simulation_overrides_parse_to_the_fields_types(load_benchmark):
             parse([bad])
 
 
+def test_tracker_overrides_parse_to_the_fields_types(load_benchmark):
+    parse = load_benchmark("bench_tracker_seeds").parse_tracker_overrides
+    got = parse(["robot_depth_scale_error=0.02", "moving_end=false", "confirm_end_after=4"])
+    assert got == {"robot_depth_scale_error": 0.02, "moving_end": False, "confirm_end_after": 4}
+    for bad, words in [
+        ("no_such_field=1", "--tracker 'no_such_field=1': expected NAME=VALUE"),
+        ("null_offsets_mm=1", "expected NAME=VALUE"),  # a tuple: not settable here
+        ("q_depth_mm=fast", "'fast' is not a valid float"),
+    ]:
+        with pytest.raises(ValueError, match=words):
+            parse([bad])
+
+
 def test_seed_benchmark_refuses_an_unknown_simulation_field(capsys, load_benchmark):
     bench_tracker_seeds = load_benchmark("bench_tracker_seeds")
     with pytest.raises(SystemExit) as exc:
