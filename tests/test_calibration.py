@@ -18,9 +18,11 @@ from navapp.tracking.calibration import (
     CALIBRATED_OFFSET_SIGMA_FLOOR_MM,
     CALIBRATION_FORMAT,
     SequenceCalibration,
+    StoredCalibration,
     VoidTipCalibration,
     along_tip_errors,
     calibrate_void_tip_offset,
+    fit_robot_depth_scale,
     format_calibration,
     parse_tip_offset,
     read_calibration,
@@ -184,15 +186,21 @@ def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
     assert data["format"] == CALIBRATION_FORMAT
     assert data["frames_used"] == calibrations[-0.5].frames_used
     assert read_calibration(path) == calibrations[-0.5].void_tip_offset_mm
-    assert read_calibration_file(path) == (
-        calibrations[-0.5].void_tip_offset_mm,
-        calibrations[-0.5].offset_sigma_mm,
+    # the phantom's robot is exact: its depth scale measures 0 to rounding
+    scale = calibrations[-0.5].depth_scale.scale_error
+    assert abs(scale) < 1e-9
+    assert read_calibration_file(path) == StoredCalibration(
+        calibrations[-0.5].void_tip_offset_mm, calibrations[-0.5].offset_sigma_mm, scale
     )
-    # a file written before the standard error was stored still reads, without one
-    del data["void_tip_offset_sigma_mm"]
+    # a file written before the standard error and the scale were stored still reads
+    del data["void_tip_offset_sigma_mm"], data["robot_depth_scale_error"]
     old = tmp_path / "old.json"
     old.write_text(json.dumps(data))
-    assert read_calibration_file(old) == (calibrations[-0.5].void_tip_offset_mm, None)
+    stored = read_calibration_file(old)
+    assert stored == (calibrations[-0.5].void_tip_offset_mm, None, None)
+    assert stored.tracker_config() == TrackerConfig(
+        void_tip_offset_mm=calibrations[-0.5].void_tip_offset_mm
+    )
     bad = tmp_path / "bad.json"
     for text, message in (
         ("not json", "not JSON"),
@@ -212,6 +220,16 @@ def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
             '"void_tip_offset_sigma_mm": "small"}',
             "'void_tip_offset_sigma_mm': expected a number",
         ),
+        (
+            f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 0.5, '
+            '"robot_depth_scale_error": "2 %"}',
+            "'robot_depth_scale_error': expected a number",
+        ),
+        (
+            f'{{"format": "{CALIBRATION_FORMAT}", "void_tip_offset_mm": 0.5, '
+            '"robot_depth_scale_error": 0.5}',
+            r"'robot_depth_scale_error': expected a finite scale error within \+-0\.2",
+        ),
     ):
         bad.write_text(text)
         with pytest.raises(InputError, match=message):
@@ -220,6 +238,90 @@ def test_calibration_file_round_trip_and_bad_files(calibrations, tmp_path):
         read_calibration(tmp_path / "missing.json")
     with pytest.raises(InputError, match="is a folder"):
         write_calibration(tmp_path, calibrations[-0.5])
+
+
+# ------------------------------------------------------------------ robot depth scale
+#: A robot whose depth alone is wrong: 4 % too much, 1 mm bias, 0.3 mm noise per frame.
+ROBOT_SCALE = dict(
+    kinematic_errors=True,
+    entry_error_mm=0.0,
+    direction_error_deg=0.0,
+    radius_error_fraction=0.0,
+    depth_bias_mm=1.0,
+    depth_scale_error=0.04,
+    depth_noise_mm=0.3,
+)
+
+
+@pytest.fixture(scope="module")
+def scaled_robot(tmp_path_factory):
+    """The void ends 0.5 mm short of the tip; the robot reports 4 % too much depth."""
+    return _phantom(tmp_path_factory.mktemp("calib") / "scaled", -0.5, **ROBOT_SCALE)
+
+
+def test_the_robots_depth_scale_is_measured_from_its_kinematics(scaled_robot, tmp_path):
+    fit = fit_robot_depth_scale([scaled_robot])
+    # 60 frames over 21.7 mm of depth: measured +0.0426 +- 0.0060 (220 frames over 77 mm
+    # bring the error near 0.001)
+    assert fit.scale_error == pytest.approx(0.04, abs=0.012)
+    assert 0.0 < fit.sigma < 0.01
+    assert abs(fit.scale_error - 0.04) < 3.0 * fit.sigma
+    assert fit.residual_mm == pytest.approx(0.3 / 1.04, rel=0.3)  # the depth noise
+    # the intercept is the bias (no entry error here), in the real depth's units
+    assert fit.intercepts_mm[0] == pytest.approx(1.0, abs=0.3)
+    assert fit.frames_used == 60 and fit.span_mm > 20.0
+    # the opposite sign, pooled with the first run: one slope for both
+    other = _phantom(tmp_path / "low", -0.5, **{**ROBOT_SCALE, "depth_scale_error": -0.04})
+    assert fit_robot_depth_scale([other]).scale_error == pytest.approx(-0.04, abs=0.012)
+    assert len(fit_robot_depth_scale([scaled_robot, other]).intercepts_mm) == 2
+
+
+def test_a_short_run_measures_no_scale_and_a_broken_robot_is_refused(tmp_path):
+    short_run = _phantom(tmp_path / "forty", -0.5, **{**ROBOT_SCALE, "frames": 40})
+    assert fit_robot_depth_scale([short_run]) is None  # 14 mm of depth
+    cal = calibrate_void_tip_offset([short_run], verify=False)
+    assert cal.depth_scale is None
+    assert cal.tracker_config().robot_depth_scale_error == 0.0
+    assert "robot depth scale: not measured" in format_calibration(cal)
+    broken = _phantom(tmp_path / "broken", -0.5, **{**ROBOT_SCALE, "depth_scale_error": 0.3})
+    refused = r"the robot reports 1[23]\d\.\d % of the needle's depth, more than 20 % off"
+    with pytest.raises(InputError, match=refused):
+        calibrate_void_tip_offset([broken])
+
+
+def test_the_tracker_divides_the_robots_scale_out(scaled_robot):
+    """Before the void's end is seen the tip sits at the robot's depth: 4 % of 28 mm too
+    deep, less the bias's 1 mm the scale does not explain; with the scale given, only
+    the bias. The results still report the depth the robot said."""
+    plain = track_sequence(scaled_robot)
+    scaled = track_sequence(scaled_robot, TrackerConfig(robot_depth_scale_error=0.04))
+    truth = scaled_robot.truth.by_instance()
+
+    def along(r):
+        tf = truth[r.instance]
+        return float((r.tip_lps - tf.tip) @ tf.direction)
+
+    first_plain, first_scaled = along(plain[0]), along(scaled[0])
+    assert plain[0].tip_source.value == scaled[0].tip_source.value == "kinematics"
+    depth = scaled_robot.kinematics.depth_at(plain[0].instance)
+    assert first_plain - first_scaled == pytest.approx(depth * (1 - 1 / 1.04), abs=0.05)
+    assert first_scaled == pytest.approx(1.0 / 1.04, abs=0.4)  # bias (+ depth noise)
+    assert [r.insertion_depth_mm for r in scaled] == [r.insertion_depth_mm for r in plain]
+
+
+def test_calibration_takes_the_scale_out_before_measuring_the_offset(scaled_robot):
+    cal = calibrate_void_tip_offset([scaled_robot])
+    assert cal.depth_scale.scale_error == pytest.approx(0.04, abs=0.012)
+    config = cal.tracker_config()
+    assert config.robot_depth_scale_error == cal.depth_scale.scale_error
+    assert cal.void_tip_offset_mm == pytest.approx(-0.5, abs=0.2)
+    assert abs(cal.residual_bias_mm) < 0.1
+    text = format_calibration(cal)
+    assert "robot depth scale: +4." in text and "more depth than the needle went" in text
+    # without it, the offset is measured on the robot's depth as reported
+    plain = calibrate_void_tip_offset([scaled_robot], depth_scale=False, verify=False)
+    assert plain.depth_scale is None
+    assert plain.tracker_config().robot_depth_scale_error == 0.0
 
 
 # ------------------------------------------------------------------ command line
@@ -279,6 +381,30 @@ def test_cli_simulate_calibrate_track_evaluate(tmp_path, capsys):
     # scoring the calibrated results.csv gives the calibrated numbers
     assert main(["evaluate", str(seq), "--results", str(csv_file)]) == 0
     assert f"RMSE {reports['calibrated']['tip_rmse_mm']:.3f} mm" in capsys.readouterr().out
+
+
+def test_cli_calibrates_the_robots_depth_scale_and_tracks_with_it(scaled_robot, tmp_path, capsys):
+    seq = str(scaled_robot.folder)
+    cal_json = tmp_path / "cal.json"
+    assert main(["calibrate", seq, "--json", str(cal_json), "--no-verify"]) == 0
+    assert "robot depth scale: +4." in capsys.readouterr().out
+    scale = json.loads(cal_json.read_text())["robot_depth_scale_error"]
+    assert scale == pytest.approx(0.04, abs=0.012)
+    out = tmp_path / "r.csv"
+    assert main(["track", seq, "--out", str(out), "--calibration", str(cal_json)]) == 0
+    assert f"robot depth scale {100 * scale:+.2f} %" in capsys.readouterr().out
+    report = tmp_path / "report.json"
+    assert main(["evaluate", seq, "--calibration", str(cal_json), "--json", str(report)]) == 0
+    assert "robot depth scale error: +4." in capsys.readouterr().out
+    assert json.loads(report.read_text())["robot_depth_scale_error"] == scale
+    # without the JSON, the typed offset would lose the scale: the hint says so
+    assert main(["calibrate", seq, "--no-verify"]) == 0
+    assert "--json and use --calibration FILE to keep" in capsys.readouterr().out
+    # --no-depth-scale: the offset alone
+    plain = tmp_path / "plain.json"
+    assert main(["calibrate", seq, "--json", str(plain), "--no-verify", "--no-depth-scale"]) == 0
+    assert "robot depth scale: not measured" in capsys.readouterr().out
+    assert json.loads(plain.read_text())["robot_depth_scale_error"] is None
 
 
 def _same_tips(a, b):

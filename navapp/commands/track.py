@@ -91,6 +91,8 @@ def run_track(args) -> int:
         median = times[len(times) // 2] if times else 0.0
         summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
         offset = "" if config is None else f"; void-tip offset {config.void_tip_offset_mm:+.3f} mm"
+        if config is not None and abs(config.robot_depth_scale_error) >= 5e-5:  # +-0.00 %
+            offset += f", robot depth scale {100.0 * config.robot_depth_scale_error:+.2f} %"
         print(
             f"tracked {len(results)} frames of {sequence.folder} ({summary}); "
             f"median {median:.2f} ms per frame{offset}; wrote {out}"

@@ -44,7 +44,8 @@ def add_tip_offset_arguments(parser) -> None:
         "--calibration",
         metavar="FILE",
         default=None,
-        help="read the offset from a JSON file written by navapp calibrate --json",
+        help="read the offset (and the robot's depth scale, when measured) from a JSON "
+        "file written by navapp calibrate --json",
     )
 
 
@@ -62,10 +63,7 @@ def tracker_config_from_args(args):
     if text is not None:
         # a typed offset comes without its error: the intervals keep the default's
         return TrackerConfig(void_tip_offset_mm=parse_tip_offset(text))
-    offset, sigma = read_calibration_file(path)
-    if sigma is None:
-        return TrackerConfig(void_tip_offset_mm=offset)
-    return TrackerConfig(void_tip_offset_mm=offset, void_tip_offset_sigma_mm=sigma)
+    return read_calibration_file(path).tracker_config()
 
 
 # ------------------------------------------------------------------- outputs
@@ -320,11 +318,17 @@ def run_evaluate(args) -> int:
     report = evaluation.evaluate(seq, results)
     if config is not None:
         print(f"tracker void-tip offset: {config.void_tip_offset_mm:+.3f} mm")
+        if abs(config.robot_depth_scale_error) >= 5e-5:  # else it prints as +-0.00 %
+            scale = 100.0 * config.robot_depth_scale_error
+            print(f"tracker robot depth scale error: {scale:+.2f} % (divided out)")
     print(evaluation.format_report(report))
     if args.json:
         data = report.to_dict()
         if not args.results:
             data["void_tip_offset_mm"] = 0.0 if config is None else config.void_tip_offset_mm
+            data["robot_depth_scale_error"] = (
+                0.0 if config is None else config.robot_depth_scale_error
+            )
         write_text_atomically(args.json, json.dumps(data, indent=2) + "\n", "report JSON")
     if args.plots:
         try:
@@ -350,8 +354,10 @@ def _register_calibrate(subparsers) -> None:
             "image placed (tracked frames whose tip source is image or fused, needle "
             "visible; > 0: the void ends past the real tip). Prints the offset, its "
             "spread and the frames used, then tracks once more with it and prints the "
-            "remaining bias. Give the offset to navapp track / evaluate with "
-            "--tip-offset MM or --calibration FILE."
+            "remaining bias. First it measures the robot's depth scale error from the "
+            "kinematics against the truth (no tracking needed) and takes it out of the "
+            "runs the offset is measured on. Give both to navapp track / evaluate with "
+            "--calibration FILE (--tip-offset MM carries the offset alone)."
         ),
     )
     p.add_argument(
@@ -370,6 +376,11 @@ def _register_calibrate(subparsers) -> None:
         action="store_true",
         help="skip the second tracking run with the offset (no remaining bias printed)",
     )
+    p.add_argument(
+        "--no-depth-scale",
+        action="store_true",
+        help="do not measure the robot's depth scale error: keep its depth as reported",
+    )
     p.set_defaults(func=run_calibrate)
 
 
@@ -385,12 +396,21 @@ def run_calibrate(args) -> int:
         check_output_path(Path(args.json), "calibration JSON")
     sequences = [TrackingSequence.open(folder) for folder in args.sequences]
     calibration = calibrate_void_tip_offset(
-        sequences, min_frames=args.min_frames, verify=not args.no_verify
+        sequences,
+        min_frames=args.min_frames,
+        verify=not args.no_verify,
+        depth_scale=not args.no_depth_scale,
     )
     print(format_calibration(calibration))
     if args.json:
         write_calibration(args.json, calibration)
         print(f"wrote {args.json}; use it with --calibration {args.json}")
+    elif calibration.depth_scale is not None:
+        print(
+            f"use it with --tip-offset {calibration.void_tip_offset_mm:.3f} for the offset "
+            "alone; write it with --json and use --calibration FILE to keep the robot's "
+            "depth scale too"
+        )
     else:
         print(f"use it with --tip-offset {calibration.void_tip_offset_mm:.3f}")
     return 0

@@ -37,6 +37,19 @@ the uncertainty). With ``verify`` the sequences are tracked once more with the
 estimate and the residual median along-needle error is reported (about 0 when the
 calibration holds).
 
+The robot's depth scale: a robot whose depth encoder (or the needle's slip in
+tissue) reports ``real x (1 + e)`` makes the tracker's depth offset drift by ``e`` per
+mm of insertion, which the offset's random walk follows a few frames late (about
+0.1 mm at 3 %), and puts every frame before the void's end is seen ``e x depth``
+further off. The same phantom runs measure ``e`` without any tracking
+(:func:`fit_robot_depth_scale`): the robot's kinematic tip at its reported depth
+against the true tip, along the true direction, is ``c + e / (1 + e) x depth`` with
+``c`` (the depth bias plus the registration's entry error along the needle) one
+constant per run. The slope is fitted across runs with one intercept each; ``c`` is
+only reported, because one run's entry error (1-2 mm) is as large as the bias. The
+scale is measured first, and the void-tip offset is then measured with it taken
+out, so the offset holds the void's and the end detector's bias alone.
+
 One phantom run is not the last word: on the realistic straight simulation three
 runs (seeds 1000-1002) give -0.436, -0.349 and -0.403 mm, so several runs (pooled,
 their frames together) are worth their time.
@@ -51,27 +64,36 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from navapp.errors import InputError
 from navapp.sequence import TrackingSequence
+from navapp.tracking.prior import needle_points_lps
 from navapp.tracking.result import Z_95, TipSource, TrackResult, TrackStatus
 from navapp.tracking.tracker import TrackerConfig, track_sequence
 
 __all__ = [
     "CALIBRATED_OFFSET_SIGMA_FLOOR_MM",
     "CALIBRATION_FORMAT",
+    "MAX_DEPTH_SCALE_ERROR",
     "MAX_TIP_OFFSET_MM",
+    "MIN_DEPTH_SCALE_SPAN_MM",
+    "DepthScaleFit",
     "SequenceCalibration",
+    "StoredCalibration",
     "VoidTipCalibration",
     "along_tip_errors",
     "calibrate_void_tip_offset",
+    "check_depth_scale_error",
     "check_tip_offset",
+    "fit_robot_depth_scale",
     "format_calibration",
     "parse_tip_offset",
     "read_calibration",
     "read_calibration_file",
+    "robot_depth_errors",
     "write_calibration",
 ]
 
@@ -87,6 +109,13 @@ MAX_TIP_OFFSET_MM = 10.0
 #: 0.044 mm (sd), and on test seeds 5-39 tracked with seed 1000's offset the tips the
 #: image placed were still +0.08 (straight) and +0.12 mm (curved) long in the median.
 CALIBRATED_OFFSET_SIGMA_FLOOR_MM = 0.1
+#: A robot depth scale error beyond this (either sign) is refused: a robot that
+#: reports 20 % too much or too little depth is broken, or the phantom's kinematics
+#: are not the robot's, and no calibration should hide it.
+MAX_DEPTH_SCALE_ERROR = 0.2
+#: The least range of reported depths (mm, over the phantom runs) that measures the
+#: scale: over a shorter insertion the slope is mostly the depth's frame noise.
+MIN_DEPTH_SCALE_SPAN_MM = 20.0
 #: The tip sources whose position along the needle came from the image's void end.
 IMAGE_SOURCES = (TipSource.IMAGE, TipSource.FUSED)
 
@@ -114,6 +143,40 @@ class SequenceCalibration:
 
 
 @dataclass(frozen=True)
+class DepthScaleFit:
+    """The robot's depth scale error measured on phantom runs.
+
+    Attributes:
+        scale_error: ``e`` in ``reported = real x (1 + e)`` (0.02: the robot reports 2 %
+            more depth than the needle went), for
+            ``TrackerConfig.robot_depth_scale_error``.
+        sigma: its standard error (OLS, widened for the residuals' lag-1 correlation).
+        intercepts_mm: per run, the kinematic tip's along-needle error at zero depth
+            (mm): the depth bias plus that run's entry error along the needle.
+        residual_mm: sd of the per-frame residuals (the robot's depth noise, mm).
+        frames_used: frames fitted, over all runs.
+        span_mm: the widest range of reported depths of one run (mm).
+    """
+
+    scale_error: float
+    sigma: float
+    intercepts_mm: tuple[float, ...]
+    residual_mm: float
+    frames_used: int
+    span_mm: float
+
+    def to_dict(self) -> dict:
+        return {
+            "scale_error": self.scale_error,
+            "sigma": self.sigma,
+            "intercepts_mm": list(self.intercepts_mm),
+            "residual_mm": self.residual_mm,
+            "frames_used": self.frames_used,
+            "span_mm": self.span_mm,
+        }
+
+
+@dataclass(frozen=True)
 class VoidTipCalibration:
     """A measured void-tip offset (mm; > 0: the void ends past the real tip).
 
@@ -129,6 +192,9 @@ class VoidTipCalibration:
         residual_bias_mm: median along-needle error of the qualifying frames when
             tracked with the estimate (None without verification or when none
             qualified); ``residual_frames`` their count.
+        depth_scale: the robot's depth scale error, measured first and taken out of
+            the runs the offset was measured on (None: not measured, the runs too
+            short or the fit turned off).
     """
 
     void_tip_offset_mm: float
@@ -140,6 +206,7 @@ class VoidTipCalibration:
     sequences: tuple[SequenceCalibration, ...]
     residual_bias_mm: float | None = None
     residual_frames: int = 0
+    depth_scale: DepthScaleFit | None = None
 
     @property
     def offset_sigma_mm(self) -> float:
@@ -155,12 +222,16 @@ class VoidTipCalibration:
         return max(math.sqrt(variance), CALIBRATED_OFFSET_SIGMA_FLOOR_MM)
 
     def tracker_config(self, base: TrackerConfig | None = None) -> TrackerConfig:
-        """``base`` (default tuning when None) with this offset and its standard error."""
-        return replace(
+        """``base`` (default tuning when None) with this offset, its standard error and,
+        when measured, the robot's depth scale error."""
+        config = replace(
             base or TrackerConfig(),
             void_tip_offset_mm=self.void_tip_offset_mm,
             void_tip_offset_sigma_mm=self.offset_sigma_mm,
         )
+        if self.depth_scale is not None:
+            config = replace(config, robot_depth_scale_error=self.depth_scale.scale_error)
+        return config
 
     def to_dict(self) -> dict:
         return {
@@ -175,6 +246,10 @@ class VoidTipCalibration:
             "residual_bias_mm": self.residual_bias_mm,
             "residual_frames": self.residual_frames,
             "sequences": [s.to_dict() for s in self.sequences],
+            "robot_depth_scale_error": (
+                None if self.depth_scale is None else self.depth_scale.scale_error
+            ),
+            "robot_depth_scale": None if self.depth_scale is None else self.depth_scale.to_dict(),
         }
 
 
@@ -206,6 +281,83 @@ def along_tip_errors(
         delta = np.asarray(r.tip_lps, dtype=np.float64) - tf.tip
         errors.append(float(delta @ tf.direction))
     return np.asarray(errors, dtype=np.float64), len(results)
+
+
+def robot_depth_errors(sequence: TrackingSequence) -> tuple[np.ndarray, np.ndarray]:
+    """(reported depths (N,) mm, along-needle errors (N,) mm) of the robot's kinematic
+    tip in every frame that has both kinematics and truth, visible or not (the robot's
+    tip does not need the image): ``(kinematic tip - true tip) . true direction`` at
+    the robot's reported insertion depth. InputError without truth.json."""
+    _require_truth(sequence)
+    truth = sequence.truth.by_instance()
+    kin = sequence.kinematics
+    rows = [(f.insertion_depth_mm, truth[f.instance]) for f in kin.frames if f.instance in truth]
+    if not rows:
+        return np.zeros(0), np.zeros(0)
+    depths = np.array([d for d, _ in rows], dtype=np.float64)
+    tips = needle_points_lps(kin, depths)
+    errors = np.array(
+        [float((tip - tf.tip) @ tf.direction) for tip, (_, tf) in zip(tips, rows, strict=True)]
+    )
+    return depths, errors
+
+
+def fit_robot_depth_scale(
+    sequences: Sequence[TrackingSequence], *, min_span_mm: float = MIN_DEPTH_SCALE_SPAN_MM
+) -> DepthScaleFit | None:
+    """The robot's depth scale error from phantom ``sequences`` (each with truth.json).
+
+    Fits ``error = c_run + slope x depth`` over :func:`robot_depth_errors` of every run
+    with one intercept per run and one slope; ``e = slope / (1 - slope)`` (the slope
+    against the *reported* depth is ``e / (1 + e)``). Runs whose depths span less than 1
+    mm, or hold fewer than 3 frames, add nothing. None when no run spans
+    ``min_span_mm``. InputError without truth, or for a scale beyond
+    :data:`MAX_DEPTH_SCALE_ERROR`.
+    """
+    xs, ys, intercepts, spans = [], [], [], []
+    for seq in sequences:
+        depths, errors = robot_depth_errors(seq)
+        span = float(depths.max() - depths.min()) if len(depths) else 0.0
+        if len(depths) < 3 or span < 1.0:
+            continue
+        xs.append(depths - depths.mean())
+        ys.append(errors - errors.mean())
+        intercepts.append((float(depths.mean()), float(errors.mean())))
+        spans.append(span)
+    if not spans or max(spans) < min_span_mm:
+        return None
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    sxx = float(x @ x)
+    slope = float(x @ y) / sxx
+    residuals = [yi - slope * xi for xi, yi in zip(xs, ys, strict=True)]
+    r = np.concatenate(residuals)
+    dof = max(len(r) - len(residuals) - 1, 1)
+    var = float(r @ r) / dof
+    # neighbouring frames' depth errors may be correlated (a robot's slip is): widen the
+    # OLS error by the AR(1) factor of the residuals within each run
+    num = sum(float(ri[1:] @ ri[:-1]) for ri in residuals)
+    den = float(r @ r)
+    rho = min(max(num / den, 0.0), 0.95) if den > 0 else 0.0
+    sigma_slope = math.sqrt(var / sxx * (1.0 + rho) / (1.0 - rho))
+    if slope >= 1.0:
+        raise InputError("calibration: the robot's reported depth does not follow the needle")
+    scale = slope / (1.0 - slope)
+    if abs(scale) > MAX_DEPTH_SCALE_ERROR:
+        raise InputError(
+            f"calibration: the robot reports {100.0 * (1.0 + scale):.1f} % of the needle's "
+            f"depth, more than {100.0 * MAX_DEPTH_SCALE_ERROR:g} % off: check the robot, or "
+            "that the phantom's kinematics are the robot's"
+        )
+    sigma = sigma_slope / (1.0 - slope) ** 2
+    return DepthScaleFit(
+        scale_error=scale,
+        sigma=sigma,
+        # each run's error at zero depth: its mean error less the slope at its mean depth
+        intercepts_mm=tuple(e_mean - slope * d_mean for d_mean, e_mean in intercepts),
+        residual_mm=math.sqrt(var),
+        frames_used=len(r),
+        span_mm=max(spans),
+    )
 
 
 def _require_truth(sequence: TrackingSequence) -> None:
@@ -260,15 +412,19 @@ def calibrate_void_tip_offset(
     block_frames: int = 20,
     resamples: int = 2000,
     seed: int = 0,
+    depth_scale: bool = True,
 ) -> VoidTipCalibration:
     """Measure the void-tip offset on phantom ``sequences`` (each with truth.json).
 
-    Each sequence is tracked with ``config`` (default tuning, uncalibrated, when
-    None); see the module docstring for which frames count and how. The estimate is
+    With ``depth_scale`` the robot's depth scale error is measured first
+    (:func:`fit_robot_depth_scale`) and set in ``config`` for the tracking below. Each
+    sequence is tracked with ``config`` (default tuning, uncalibrated, when None); see
+    the module docstring for which frames count and how. The estimate is
     ``config.void_tip_offset_mm`` plus the median along-needle error over every
     qualifying frame of every sequence. Raises :class:`InputError` when a sequence
     has no truth, when fewer than ``min_frames`` frames qualify in all, or when the
-    estimate is beyond :data:`MAX_TIP_OFFSET_MM`.
+    estimate (or the robot's scale) is beyond :data:`MAX_TIP_OFFSET_MM`
+    (:data:`MAX_DEPTH_SCALE_ERROR`).
     """
     if not sequences:
         raise InputError("calibration: no sequence given")
@@ -278,6 +434,9 @@ def calibrate_void_tip_offset(
     base = float(config.void_tip_offset_mm)
     for seq in sequences:  # refuse before spending time tracking any of them
         _require_truth(seq)
+    scale_fit = fit_robot_depth_scale(sequences) if depth_scale else None
+    if scale_fit is not None:
+        config = replace(config, robot_depth_scale_error=scale_fit.scale_error)
     series, parts = [], []
     for seq in sequences:
         errors, total = along_tip_errors(seq, track_sequence(seq, config))
@@ -315,6 +474,7 @@ def calibrate_void_tip_offset(
         base_offset_mm=base,
         block_frames=block_frames,
         sequences=tuple(parts),
+        depth_scale=scale_fit,
     )
     if not verify:
         return calibration
@@ -350,6 +510,24 @@ def format_calibration(calibration: VoidTipCalibration) -> str:
         for s in c.sequences:
             med = "n/a" if s.median_mm is None else f"{c.base_offset_mm + s.median_mm:+.3f} mm"
             lines.append(f"  {s.sequence}: {s.frames_used} of {s.frames_total} frames, {med}")
+    d = c.depth_scale
+    if d is not None:
+        more = "more" if d.scale_error >= 0 else "less"
+        lines.append(
+            f"robot depth scale: {100.0 * d.scale_error:+.2f} % +- {100.0 * d.sigma:.2f} % "
+            f"(the robot reports {abs(100.0 * d.scale_error):.2f} % {more} depth than the "
+            f"needle went; {d.frames_used} frames, depth noise {d.residual_mm:.2f} mm); "
+            "taken out before the offset was measured"
+        )
+        lines.append(
+            "  kinematic tip at zero depth, along the needle (bias + entry error): "
+            + ", ".join(f"{v:+.2f} mm" for v in d.intercepts_mm)
+            + " (reported only: one run's entry error is as large as a bias)"
+        )
+    else:
+        lines.append(
+            "robot depth scale: not measured; the tracker keeps the robot's depth as reported"
+        )
     if c.residual_bias_mm is not None:
         lines.append(
             f"tracked with it: along-needle bias {c.residual_bias_mm:+.3f} mm "
@@ -398,14 +576,49 @@ def read_calibration(path: str | Path) -> float:
     return read_calibration_file(path)[0]
 
 
-def read_calibration_file(path: str | Path) -> tuple[float, float | None]:
-    """(void-tip offset mm, its standard error mm or None) stored in a calibration
-    JSON file.
+class StoredCalibration(NamedTuple):
+    """What a calibration JSON file gives the tracker (:func:`read_calibration_file`)."""
+
+    void_tip_offset_mm: float
+    #: None: a file written before the standard error was stored
+    void_tip_offset_sigma_mm: float | None
+    #: None: not measured, or a file written before it was
+    robot_depth_scale_error: float | None = None
+
+    def tracker_config(self, base: TrackerConfig | None = None) -> TrackerConfig:
+        """``base`` (default tuning when None) with every value the file holds."""
+        values = {"void_tip_offset_mm": self.void_tip_offset_mm}
+        if self.void_tip_offset_sigma_mm is not None:
+            values["void_tip_offset_sigma_mm"] = self.void_tip_offset_sigma_mm
+        if self.robot_depth_scale_error is not None:
+            values["robot_depth_scale_error"] = self.robot_depth_scale_error
+        return replace(base or TrackerConfig(), **values)
+
+
+def check_depth_scale_error(value, source: str) -> float:
+    """``value`` as a float if finite and within :data:`MAX_DEPTH_SCALE_ERROR`, else
+    InputError naming ``source``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{source}: expected a number (0.02 for 2 %), got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or abs(v) > MAX_DEPTH_SCALE_ERROR:
+        raise InputError(
+            f"{source}: expected a finite scale error within +-{MAX_DEPTH_SCALE_ERROR:g} "
+            f"(0.02 for 2 %), got {value!r}"
+        )
+    return v
+
+
+def read_calibration_file(path: str | Path) -> StoredCalibration:
+    """The void-tip offset (mm), its standard error (mm or None) and the robot's depth
+    scale error (or None) stored in a calibration JSON file.
 
     Needs the ``format`` field :data:`CALIBRATION_FORMAT` and a finite
     ``void_tip_offset_mm`` within :data:`MAX_TIP_OFFSET_MM`; ``void_tip_offset_sigma_mm``
     is optional (None: a file written before it was stored), a finite number from 0
-    to :data:`MAX_TIP_OFFSET_MM` when present; InputError naming the file and field
+    to :data:`MAX_TIP_OFFSET_MM` when present; ``robot_depth_scale_error`` is optional
+    (None or absent: not measured), a finite number within
+    :data:`MAX_DEPTH_SCALE_ERROR` when present; InputError naming the file and field
     otherwise.
     """
     path = Path(path)
@@ -432,4 +645,7 @@ def read_calibration_file(path: str | Path) -> tuple[float, float | None]:
         sigma = check_tip_offset(sigma, field)
         if sigma < 0:
             raise InputError(f"{field}: a standard error cannot be negative, got {sigma:g}")
-    return offset, sigma
+    scale = data.get("robot_depth_scale_error")
+    if scale is not None:
+        scale = check_depth_scale_error(scale, f"{path}: field 'robot_depth_scale_error'")
+    return StoredCalibration(offset, sigma, scale)

@@ -154,6 +154,11 @@ class TrackerConfig:
         sigma_depth_mm: error of the robot's tip position along the needle (depth
             bias, entry error along the needle).
         depth_noise_mm: frame-to-frame noise of the robot's reported depth.
+        robot_depth_scale_error (0: none known): the robot reports real x (1 + e) of
+            depth; the tracker divides it out. :func:`navapp.tracking.calibration.
+            fit_robot_depth_scale` measures e on phantom runs. Left in, a scale error
+            makes the depth offset drift by e per mm of insertion, which the offset's
+            random walk follows only with a lag (see the README's known limits).
     Process noise per frame (random walk): q_entry_mm, q_direction_deg,
         q_kappa_per_mm, q_depth_mm.
     Region of interest: roi_base_mm (half width at zero uncertainty), roi_sigmas,
@@ -362,6 +367,7 @@ class TrackerConfig:
     q_direction_deg: float = 0.05
     q_kappa_per_mm: float = 2e-5
     q_depth_mm: float = 0.05
+    robot_depth_scale_error: float = 0.0
     roi_base_mm: float = 2.5
     roi_sigmas: float = 3.0
     roi_max_mm: float = 20.0
@@ -632,6 +638,9 @@ class NeedleTracker:
         t0 = time.perf_counter()
         self._frames += 1
         depth = self._depth_for(frame.instance)
+        # the robot's depth with its calibrated scale error taken out (reported = real x
+        # (1 + e)); the result still reports what the robot said
+        real_depth = depth / (1.0 + self.config.robot_depth_scale_error)
         prior = self._prior_for(frame.geometry)
         f = self._filter
         f.predict()
@@ -639,11 +648,11 @@ class NeedleTracker:
         pred_shape = ArcShape.from_vector(x_pred)
         kind = "arc" if self.curved else "line"
         prediction_model = self._model_of(pred_shape, prior, kind)
-        s_kin = prior.arc_length(depth)
+        s_kin = prior.arc_length(real_depth)
 
         detection = None
         in_plane = prior.visible_in_plane and (
-            prior.max_offplane(depth) <= self.config.max_offplane_mm
+            prior.max_offplane(real_depth) <= self.config.max_offplane_mm
         )
         if in_plane:
             detection = self._detect(frame, prior, pred_shape, P_pred, s_kin + x_pred[_B])
