@@ -16,9 +16,15 @@ reported ``tracked`` more than 2 mm from the truth, summed over seeds, the longe
 of consecutive ones, and the seeds with a run of at least ``--run-frames`` frames (a
 sustained wrong tip the tracker vouches for, the failure a user cannot see).
 
+Calibrated (``--calibration-seeds 1000``): each cell first runs ``navapp calibrate``'s
+measurement on phantom runs of its own simulation (the same robot, other seeds): the
+robot's depth scale error and the void-tip offset, which a site measures once per robot,
+needle and sequence; its test seeds are then tracked with them.
+
 Usage: ``python benchmarks/bench_tracker_robustness.py [--seeds 0 ... 9]
-[--biases -2 -1 0 1 2] [--scales -0.03 0 0.03] [--jobs 2]``; prints a markdown table
-per configuration and writes ``benchmarks/results/tracker_robustness.json``.
+[--biases -2 -1 0 1 2] [--scales -0.03 0 0.03] [--jobs 2] [--calibration-seeds 1000]``;
+prints a markdown table per configuration and writes
+``benchmarks/results/tracker_robustness.json``.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from _common import run_jobs, write_results  # noqa: E402
-from bench_tracker_seeds import run_seed_once  # noqa: E402
+from bench_tracker_seeds import calibrate_on, run_seed_once  # noqa: E402
 
 # bench_tracking also puts the repository and benchmarks/ on sys.path.
 from bench_tracking import HERE, SEQUENCES, TARGETS, machine_info  # noqa: E402
@@ -50,10 +56,36 @@ CONFIGURATIONS = tuple(
 )
 
 
+def _calibrate(job: tuple) -> dict:
+    """One cell's calibration, a (configuration name, simulation config, phantom seeds,
+    folder) job: :func:`calibrate_on` (the robot's depth scale, then the void-tip
+    offset), its values and the tracker config they give; the phantoms deleted after."""
+    import shutil
+
+    import cv2
+
+    name, cfg, seeds, folder = job
+    cv2.setNumThreads(1)
+    try:
+        calibration = calibrate_on(cfg, seeds, cfg.frames, Path(folder))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    scale = calibration.depth_scale
+    return {
+        "configuration": name,
+        "depth_bias_mm": cfg.depth_bias_mm,
+        "depth_scale_error": cfg.depth_scale_error,
+        "void_tip_offset_mm": calibration.void_tip_offset_mm,
+        "robot_depth_scale_error": None if scale is None else scale.scale_error,
+        "tracker_config": calibration.tracker_config(),
+    }
+
+
 def _run(job: tuple) -> dict:
-    """One (configuration name, config, folder) job: :func:`run_seed_once`."""
-    name, cfg, folder = job
-    row = run_seed_once(cfg, Path(folder))
+    """One (configuration name, config, folder, tracker config or None) job:
+    :func:`run_seed_once`."""
+    name, cfg, folder, config = job
+    row = run_seed_once(cfg, Path(folder), config)
     return {
         "configuration": name,
         "depth_bias_mm": cfg.depth_bias_mm,
@@ -114,8 +146,18 @@ def main(argv: list[str] | None = None) -> int:
         help="a confident-error run at least this long counts its seed (10)",
     )
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (2)")
+    ap.add_argument(
+        "--calibration-seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="calibrate each cell on phantom runs of these seeds first (default: uncalibrated)",
+    )
     ap.add_argument("--out", default=str(HERE / "results" / "tracker_robustness.json"))
     args = ap.parse_args(argv)
+    shared = sorted(set(args.calibration_seeds or ()) & set(args.seeds))
+    if shared:
+        ap.error(f"calibration seeds {shared} are also test seeds")
     if args.jobs < 1 or args.frames < 1 or args.run_frames < 1:
         ap.error("--jobs, --frames and --run-frames must be at least 1")
     if any(s <= -1.0 for s in args.scales):
@@ -136,30 +178,45 @@ def main(argv: list[str] | None = None) -> int:
         "depth_scale_errors": args.scales,
         "confident_error_mm": CONFIDENT_ERROR_MM,
         "run_frames": args.run_frames,
+        "calibration_seeds": args.calibration_seeds,
         "configurations": {},
     }
     with tempfile.TemporaryDirectory(prefix="navapp-robustness-") as tmp:
+        grid = [
+            (name, replace(base, frames=args.frames, depth_bias_mm=bias, depth_scale_error=scale))
+            for name, base, _ in configurations
+            for bias in args.biases
+            for scale in args.scales
+        ]
+
+        calibrations: dict = {}
+        if args.calibration_seeds:
+            cal_jobs = [
+                (name, cfg, args.calibration_seeds, str(Path(tmp) / f"cal_{i}"))
+                for i, (name, cfg) in enumerate(grid)
+            ]
+            for c in run_jobs(_calibrate, cal_jobs, args.jobs):
+                calibrations[(c["configuration"], c["depth_bias_mm"], c["depth_scale_error"])] = c
         jobs = []
-        for name, base, _ in configurations:
-            for bias in args.biases:
-                for scale in args.scales:
-                    for seed in args.seeds:
-                        cfg = replace(
-                            base,
-                            frames=args.frames,
-                            seed=seed,
-                            depth_bias_mm=bias,
-                            depth_scale_error=scale,
-                        )
-                        folder = Path(tmp) / f"{name.replace(' ', '_')}_{bias:+g}_{scale:+g}_{seed}"
-                        jobs.append((name, cfg, str(folder)))
+        for i, (name, cfg) in enumerate(grid):
+            cal = calibrations.get((name, cfg.depth_bias_mm, cfg.depth_scale_error))
+            config = None if cal is None else cal["tracker_config"]
+            for seed in args.seeds:
+                folder = Path(tmp) / f"cell_{i}_{seed}"
+                jobs.append((name, replace(cfg, seed=seed), str(folder), config))
         rows = run_jobs(_run, jobs, args.jobs)
     tables = []
     for name, _, target in configurations:
         cells = []
+        calibrated = (
+            f"; calibrated per cell on phantom seeds {args.calibration_seeds}"
+            if args.calibration_seeds
+            else "; uncalibrated"
+        )
         lines = [
             f"\n**{name}** (target: tip RMSE <= {target} mm; {len(args.seeds)} seeds per cell; "
-            f"confident errors: frames reported tracked > {CONFIDENT_ERROR_MM:g} mm off)\n",
+            f"confident errors: frames reported tracked > {CONFIDENT_ERROR_MM:g} mm off"
+            f"{calibrated})\n",
             "| depth bias mm | depth scale error | tip RMSE mean mm | seeds over target "
             "| worst seed (mm) | robot alone mean mm | confident frames (sum) "
             f"| longest confident run | seeds with a run >= {args.run_frames} |",
@@ -175,9 +232,14 @@ def main(argv: list[str] | None = None) -> int:
                     and r["depth_scale_error"] == scale
                 ]
                 s = summarise_cell(mine, target, args.run_frames)
-                cells.append(
-                    {"depth_bias_mm": bias, "depth_scale_error": scale, **s, "per_seed": mine}
-                )
+                cell = {"depth_bias_mm": bias, "depth_scale_error": scale, **s}
+                cal = calibrations.get((name, bias, scale))
+                if cal is not None:
+                    cell["calibration"] = {
+                        "void_tip_offset_mm": cal["void_tip_offset_mm"],
+                        "robot_depth_scale_error": cal["robot_depth_scale_error"],
+                    }
+                cells.append({**cell, "per_seed": mine})
                 lines.append(
                     f"| {bias:+g} | {scale:+.0%} | {_f(s['tip_rmse_mean_mm'])} "
                     f"| {s['seeds_over_target']} | {s['worst_seed']} "

@@ -48,9 +48,28 @@ def test_grid_runs_every_cell_and_the_robot_alone_grows_with_its_bias(
     assert all(c["per_seed"][0]["seed"] == 3 for c in cells)
 
 
+@pytest.mark.slow
+def test_a_calibrated_grid_measures_each_cells_robot_first(tmp_path, capsys, load_benchmark):
+    bench = load_benchmark("bench_tracker_robustness")
+    out = tmp_path / "calibrated.json"
+    args = ["--seeds", "3", "--biases", "1", "--scales", "0.05", "--frames", "80"]
+    args += ["--only", "realistic straight", "--jobs", "1", "--out", str(out)]
+    args += ["--calibration-seeds", "1000"]
+    assert bench.main(args) == 0
+    assert "calibrated per cell on phantom seeds [1000]" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["calibration_seeds"] == [1000]
+    [cell] = data["configurations"]["realistic straight"]["cells"]
+    # the phantom's robot is the cell's: 5 % too much depth, measured from its kinematics
+    assert cell["calibration"]["robot_depth_scale_error"] == pytest.approx(0.05, abs=0.01)
+    assert cell["calibration"]["void_tip_offset_mm"] < 0.0  # the void ends short of the tip
+    assert cell["per_seed"][0]["seed"] == 3
+
+
 def test_grid_refuses_bad_options(capsys, load_benchmark):
     bench = load_benchmark("bench_tracker_robustness")
     for args, words in [
+        (["--seeds", "3", "--calibration-seeds", "3"], "also test seeds"),
         (["--scales", "-1.5"], "--scales"),
         (["--jobs", "0"], "--jobs"),
         (["--only", "thesis straight"], "matches no configuration"),
