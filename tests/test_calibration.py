@@ -266,14 +266,26 @@ def test_the_robots_depth_scale_is_measured_from_its_kinematics(scaled_robot, tm
     assert fit.scale_error == pytest.approx(0.04, abs=0.012)
     assert 0.0 < fit.sigma < 0.01
     assert abs(fit.scale_error - 0.04) < 3.0 * fit.sigma
-    assert fit.residual_mm == pytest.approx(0.3 / 1.04, rel=0.3)  # the depth noise
-    # the intercept is the bias (no entry error here), in the real depth's units
-    assert fit.intercepts_mm[0] == pytest.approx(1.0, abs=0.3)
+    assert fit.residual_mm == pytest.approx(0.3, rel=0.3)  # the depth noise
     assert fit.frames_used == 60 and fit.span_mm > 20.0
-    # the opposite sign, pooled with the first run: one slope for both
+    # the opposite sign; pooled with the first run, one slope for both: about 0
     other = _phantom(tmp_path / "low", -0.5, **{**ROBOT_SCALE, "depth_scale_error": -0.04})
     assert fit_robot_depth_scale([other]).scale_error == pytest.approx(-0.04, abs=0.012)
-    assert len(fit_robot_depth_scale([scaled_robot, other]).intercepts_mm) == 2
+    both = fit_robot_depth_scale([scaled_robot, other])
+    assert both.frames_used == 120 and abs(both.scale_error) < 0.012
+
+
+def test_the_scale_fit_ignores_the_robots_shape_errors(tmp_path):
+    """A curved needle whose robot also has the entry, direction and radius wrong (and no
+    depth noise, to see the fit exactly): the reported depth is fitted against the true
+    tip's own advance, not against where the robot thinks the tip is, so the 15 %
+    radius error does not read as a scale. (Fitting the robot's tip error against its
+    depth read +5.5 % here.)"""
+    errors = {**ROBOT_SCALE, "entry_error_mm": 1.5, "direction_error_deg": 3.0}
+    errors.update(radius_error_fraction=0.15, depth_noise_mm=0.0)
+    seq = _phantom(tmp_path / "curved", -0.5, curved=True, frames=70, **errors)
+    fit = fit_robot_depth_scale([seq])
+    assert fit.scale_error == pytest.approx(0.04, abs=1e-4)
 
 
 def test_a_short_run_measures_no_scale_and_a_broken_robot_is_refused(tmp_path):

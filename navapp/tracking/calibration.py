@@ -42,13 +42,12 @@ tissue) reports ``real x (1 + e)`` makes the tracker's depth offset drift by ``e
 mm of insertion, which the offset's random walk follows a few frames late (about
 0.1 mm at 3 %), and puts every frame before the void's end is seen ``e x depth``
 further off. The same phantom runs measure ``e`` without any tracking
-(:func:`fit_robot_depth_scale`): the robot's kinematic tip at its reported depth
-against the true tip, along the true direction, is ``c + e / (1 + e) x depth`` with
-``c`` (the depth bias plus the registration's entry error along the needle) one
-constant per run. The slope is fitted across runs with one intercept each; ``c`` is
-only reported, because one run's entry error (1-2 mm) is as large as the bias. The
-scale is measured first, and the void-tip offset is then measured with it taken
-out, so the offset holds the void's and the end detector's bias alone.
+(:func:`fit_robot_depth_scale`): the reported depth against the true tip's advance
+(``c + (1 + e) x advance``, one constant per run, one slope). The constant (the depth
+bias and the registration's entry error) is not measured: one run's entry error is
+as large as a bias. The scale is measured first, and the void-tip offset is then
+measured with it taken out, so the offset holds the void's and the end detector's
+bias alone.
 
 One phantom run is not the last word: on the realistic straight simulation three
 runs (seeds 1000-1002) give -0.436, -0.349 and -0.403 mm, so several runs (pooled,
@@ -70,7 +69,6 @@ import numpy as np
 
 from navapp.errors import InputError
 from navapp.sequence import TrackingSequence
-from navapp.tracking.prior import needle_points_lps
 from navapp.tracking.result import Z_95, TipSource, TrackResult, TrackStatus
 from navapp.tracking.tracker import TrackerConfig, track_sequence
 
@@ -93,7 +91,7 @@ __all__ = [
     "parse_tip_offset",
     "read_calibration",
     "read_calibration_file",
-    "robot_depth_errors",
+    "true_advance",
     "write_calibration",
 ]
 
@@ -151,16 +149,13 @@ class DepthScaleFit:
             more depth than the needle went), for
             ``TrackerConfig.robot_depth_scale_error``.
         sigma: its standard error (OLS, widened for the residuals' lag-1 correlation).
-        intercepts_mm: per run, the kinematic tip's along-needle error at zero depth
-            (mm): the depth bias plus that run's entry error along the needle.
         residual_mm: sd of the per-frame residuals (the robot's depth noise, mm).
         frames_used: frames fitted, over all runs.
-        span_mm: the widest range of reported depths of one run (mm).
+        span_mm: the longest true advance of one run (mm).
     """
 
     scale_error: float
     sigma: float
-    intercepts_mm: tuple[float, ...]
     residual_mm: float
     frames_used: int
     span_mm: float
@@ -169,7 +164,6 @@ class DepthScaleFit:
         return {
             "scale_error": self.scale_error,
             "sigma": self.sigma,
-            "intercepts_mm": list(self.intercepts_mm),
             "residual_mm": self.residual_mm,
             "frames_used": self.frames_used,
             "span_mm": self.span_mm,
@@ -283,23 +277,31 @@ def along_tip_errors(
     return np.asarray(errors, dtype=np.float64), len(results)
 
 
-def robot_depth_errors(sequence: TrackingSequence) -> tuple[np.ndarray, np.ndarray]:
-    """(reported depths (N,) mm, along-needle errors (N,) mm) of the robot's kinematic
-    tip in every frame that has both kinematics and truth, visible or not (the robot's
-    tip does not need the image): ``(kinematic tip - true tip) . true direction`` at
-    the robot's reported insertion depth. InputError without truth.json."""
+def true_advance(sequence: TrackingSequence) -> tuple[np.ndarray, np.ndarray]:
+    """(reported depths (N,) mm, true advance (N,) mm) of the frames that have both
+    kinematics and truth, in instance order, visible or not (neither needs the image).
+
+    The true advance is how far the real tip has moved along the needle since the first
+    such frame: the sum of the true tip's steps, each along the true direction there
+    (signed, so a retraction counts back). It needs neither the robot's entry nor its
+    direction nor its curvature, so their errors do not enter the scale's fit (fitting
+    the robot's tip error instead, a curved needle's 15 % radius error read as +1.8 %
+    of scale). InputError without truth.json.
+    """
     _require_truth(sequence)
     truth = sequence.truth.by_instance()
-    kin = sequence.kinematics
-    rows = [(f.insertion_depth_mm, truth[f.instance]) for f in kin.frames if f.instance in truth]
+    rows = sorted(
+        (f.instance, f.insertion_depth_mm)
+        for f in sequence.kinematics.frames
+        if f.instance in truth
+    )
     if not rows:
         return np.zeros(0), np.zeros(0)
-    depths = np.array([d for d, _ in rows], dtype=np.float64)
-    tips = needle_points_lps(kin, depths)
-    errors = np.array(
-        [float((tip - tf.tip) @ tf.direction) for tip, (_, tf) in zip(tips, rows, strict=True)]
-    )
-    return depths, errors
+    depths = np.array([d for _, d in rows], dtype=np.float64)
+    tips = np.array([truth[i].tip for i, _ in rows], dtype=np.float64)
+    directions = np.array([truth[i].direction for i, _ in rows], dtype=np.float64)
+    steps = np.einsum("ij,ij->i", tips[1:] - tips[:-1], directions[1:])
+    return depths, np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def fit_robot_depth_scale(
@@ -307,22 +309,20 @@ def fit_robot_depth_scale(
 ) -> DepthScaleFit | None:
     """The robot's depth scale error from phantom ``sequences`` (each with truth.json).
 
-    Fits ``error = c_run + slope x depth`` over :func:`robot_depth_errors` of every run
-    with one intercept per run and one slope; ``e = slope / (1 - slope)`` (the slope
-    against the *reported* depth is ``e / (1 + e)``). Runs whose depths span less than 1
-    mm, or hold fewer than 3 frames, add nothing. None when no run spans
-    ``min_span_mm``. InputError without truth, or for a scale beyond
+    Fits ``reported depth = c_run + (1 + e) x true advance`` (:func:`true_advance`) over
+    every run, with one intercept per run and one slope. Runs whose true advance spans
+    less than 1 mm, or that hold fewer than 3 frames, add nothing. None when no run
+    spans ``min_span_mm``. InputError without truth, or for a scale beyond
     :data:`MAX_DEPTH_SCALE_ERROR`.
     """
-    xs, ys, intercepts, spans = [], [], [], []
+    xs, ys, spans = [], [], []
     for seq in sequences:
-        depths, errors = robot_depth_errors(seq)
-        span = float(depths.max() - depths.min()) if len(depths) else 0.0
-        if len(depths) < 3 or span < 1.0:
+        depths, advance = true_advance(seq)
+        span = float(advance.max() - advance.min()) if len(advance) else 0.0
+        if len(advance) < 3 or span < 1.0:
             continue
-        xs.append(depths - depths.mean())
-        ys.append(errors - errors.mean())
-        intercepts.append((float(depths.mean()), float(errors.mean())))
+        xs.append(advance - advance.mean())
+        ys.append(depths - depths.mean())
         spans.append(span)
     if not spans or max(spans) < min_span_mm:
         return None
@@ -331,29 +331,22 @@ def fit_robot_depth_scale(
     slope = float(x @ y) / sxx
     residuals = [yi - slope * xi for xi, yi in zip(xs, ys, strict=True)]
     r = np.concatenate(residuals)
-    dof = max(len(r) - len(residuals) - 1, 1)
-    var = float(r @ r) / dof
+    var = float(r @ r) / max(len(r) - len(residuals) - 1, 1)
     # neighbouring frames' depth errors may be correlated (a robot's slip is): widen the
     # OLS error by the AR(1) factor of the residuals within each run
     num = sum(float(ri[1:] @ ri[:-1]) for ri in residuals)
     den = float(r @ r)
     rho = min(max(num / den, 0.0), 0.95) if den > 0 else 0.0
-    sigma_slope = math.sqrt(var / sxx * (1.0 + rho) / (1.0 - rho))
-    if slope >= 1.0:
-        raise InputError("calibration: the robot's reported depth does not follow the needle")
-    scale = slope / (1.0 - slope)
-    if abs(scale) > MAX_DEPTH_SCALE_ERROR:
+    scale = slope - 1.0
+    if not abs(scale) <= MAX_DEPTH_SCALE_ERROR:
         raise InputError(
-            f"calibration: the robot reports {100.0 * (1.0 + scale):.1f} % of the needle's "
+            f"calibration: the robot reports {100.0 * slope:.1f} % of the needle's "
             f"depth, more than {100.0 * MAX_DEPTH_SCALE_ERROR:g} % off: check the robot, or "
             "that the phantom's kinematics are the robot's"
         )
-    sigma = sigma_slope / (1.0 - slope) ** 2
     return DepthScaleFit(
         scale_error=scale,
-        sigma=sigma,
-        # each run's error at zero depth: its mean error less the slope at its mean depth
-        intercepts_mm=tuple(e_mean - slope * d_mean for d_mean, e_mean in intercepts),
+        sigma=math.sqrt(var / sxx * (1.0 + rho) / (1.0 - rho)),
         residual_mm=math.sqrt(var),
         frames_used=len(r),
         span_mm=max(spans),
@@ -518,11 +511,6 @@ def format_calibration(calibration: VoidTipCalibration) -> str:
             f"(the robot reports {abs(100.0 * d.scale_error):.2f} % {more} depth than the "
             f"needle went; {d.frames_used} frames, depth noise {d.residual_mm:.2f} mm); "
             "taken out before the offset was measured"
-        )
-        lines.append(
-            "  kinematic tip at zero depth, along the needle (bias + entry error): "
-            + ", ".join(f"{v:+.2f} mm" for v in d.intercepts_mm)
-            + " (reported only: one run's entry error is as large as a bias)"
         )
     else:
         lines.append(
