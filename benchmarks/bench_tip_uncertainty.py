@@ -32,7 +32,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -162,8 +161,6 @@ def main(argv: list[str] | None = None) -> int:
                 calibrations[name] = {"refused": str(exc)}
                 print(f"{name}: calibration refused: {exc}", file=sys.stderr)
                 continue
-            finally:
-                shutil.rmtree(folder, ignore_errors=True)
             configs[name] = cal.tracker_config(tracker_config)
             calibrations[name] = {
                 "void_tip_offset_mm": cal.void_tip_offset_mm,

@@ -59,17 +59,12 @@ CONFIGURATIONS = tuple(
 def _calibrate(job: tuple) -> dict:
     """One cell's calibration, a (configuration name, simulation config, phantom seeds,
     folder) job: :func:`calibrate_on` (the robot's depth scale, then the void-tip
-    offset), its values and the tracker config they give; the phantoms deleted after."""
-    import shutil
-
+    offset), its values and the tracker config they give."""
     import cv2
 
     name, cfg, seeds, folder = job
     cv2.setNumThreads(1)
-    try:
-        calibration = calibrate_on(cfg, seeds, cfg.frames, Path(folder))
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
+    calibration = calibrate_on(cfg, seeds, cfg.frames, Path(folder))
     scale = calibration.depth_scale
     return {
         "configuration": name,

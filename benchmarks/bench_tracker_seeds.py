@@ -179,15 +179,19 @@ def calibrate_on(
     folder: Path,
     config: TrackerConfig | None = None,
 ):
-    """The void-tip calibration measured on phantom sequences of ``base`` (one per seed),
-    tracked with ``config`` (the default tuning when None)."""
-    sequences = []
-    for seed in seeds:
-        cfg = replace(base, frames=frames, seed=seed)
-        sequences.append(
-            TrackingSequence.open(simulate_sequence(cfg).write(folder / f"seed_{seed}"))
-        )
-    return calibrate_void_tip_offset(sequences, config=config)
+    """The void-tip calibration measured on phantom sequences of ``base`` (one per seed,
+    written under ``folder``, which is deleted afterwards: 150 MB of DICOM each), tracked
+    with ``config`` (the default tuning when None)."""
+    try:
+        sequences = []
+        for seed in seeds:
+            cfg = replace(base, frames=frames, seed=seed)
+            sequences.append(
+                TrackingSequence.open(simulate_sequence(cfg).write(folder / f"seed_{seed}"))
+            )
+        return calibrate_void_tip_offset(sequences, config=config)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _f(v, fmt=".3f"):

@@ -8,6 +8,7 @@ from pathlib import Path
 from navapp.commands.tracking import (
     add_tip_offset_arguments,
     check_output_path,
+    robot_depth_scale_percent,
     tracker_config_from_args,
 )
 from navapp.errors import InputError
@@ -91,8 +92,9 @@ def run_track(args) -> int:
         median = times[len(times) // 2] if times else 0.0
         summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
         offset = "" if config is None else f"; void-tip offset {config.void_tip_offset_mm:+.3f} mm"
-        if config is not None and abs(config.robot_depth_scale_error) >= 5e-5:  # +-0.00 %
-            offset += f", robot depth scale {100.0 * config.robot_depth_scale_error:+.2f} %"
+        scale = robot_depth_scale_percent(config)
+        if scale is not None:
+            offset += f", robot depth scale {scale}"
         print(
             f"tracked {len(results)} frames of {sequence.folder} ({summary}); "
             f"median {median:.2f} ms per frame{offset}; wrote {out}"

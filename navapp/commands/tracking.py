@@ -66,6 +66,14 @@ def tracker_config_from_args(args):
     return read_calibration_file(path).tracker_config()
 
 
+def robot_depth_scale_percent(config) -> str | None:
+    """The config's robot depth scale error as ``"+1.94 %"``, or None when there is none
+    to show (0, or less than rounds to +-0.00 %)."""
+    if config is None or abs(config.robot_depth_scale_error) < 5e-5:
+        return None
+    return f"{100.0 * config.robot_depth_scale_error:+.2f} %"
+
+
 # ------------------------------------------------------------------- outputs
 def check_output_path(out: Path, what: str, sequence_folder: str | Path | None = None) -> None:
     """Refuse, before any work, an output path that cannot be written or that is an
@@ -318,9 +326,9 @@ def run_evaluate(args) -> int:
     report = evaluation.evaluate(seq, results)
     if config is not None:
         print(f"tracker void-tip offset: {config.void_tip_offset_mm:+.3f} mm")
-        if abs(config.robot_depth_scale_error) >= 5e-5:  # else it prints as +-0.00 %
-            scale = 100.0 * config.robot_depth_scale_error
-            print(f"tracker robot depth scale error: {scale:+.2f} % (divided out)")
+        scale = robot_depth_scale_percent(config)
+        if scale is not None:
+            print(f"tracker robot depth scale error: {scale} (divided out)")
     print(evaluation.format_report(report))
     if args.json:
         data = report.to_dict()

@@ -217,15 +217,11 @@ class VoidTipCalibration:
 
     def tracker_config(self, base: TrackerConfig | None = None) -> TrackerConfig:
         """``base`` (default tuning when None) with this offset, its standard error and,
-        when measured, the robot's depth scale error."""
-        config = replace(
-            base or TrackerConfig(),
-            void_tip_offset_mm=self.void_tip_offset_mm,
-            void_tip_offset_sigma_mm=self.offset_sigma_mm,
-        )
-        if self.depth_scale is not None:
-            config = replace(config, robot_depth_scale_error=self.depth_scale.scale_error)
-        return config
+        when measured, the robot's depth scale error: what its file gives
+        (:meth:`StoredCalibration.tracker_config`)."""
+        scale = None if self.depth_scale is None else self.depth_scale.scale_error
+        stored = StoredCalibration(self.void_tip_offset_mm, self.offset_sigma_mm, scale)
+        return stored.tracker_config(base)
 
     def to_dict(self) -> dict:
         return {
