@@ -347,7 +347,12 @@ class TrackerConfig:
         ends) that the gate rejected restart the shape (or the depth offset) from
         them, with their covariance times reinit_inflation; for the depth offset
         reinit_end_after rejected ends within reinit_end_window frames that agree and
-        advance with the robot's depth. A shape restart must also agree with the
+        advance with the robot's depth, or reinit_moved_end_after such moving ends (0:
+        off), the evidence that confirms an end before the confirmation
+        (confirm_moved_end_after): a wrong static confirmation, a structure beyond
+        the tip, otherwise held until 8 static ends outvote it (realistic straight
+        seed 18, calibrated: 83 frames 3.6-6.7 mm deep), while the start of a gap the
+        tip is in stands still and makes none. A shape restart must also agree with the
         robot's kinematics jointly at 99.9 %; with reinit_component_chi2 > 0 (off by
         default; 10.83 is the 99.9 % point of one degree of freedom) also in each
         parameter alone, so that a restart cannot put all of its disagreement into
@@ -413,6 +418,7 @@ class TrackerConfig:
     edge_outlier_sigmas: float = 2.5
     reinit_after: int = 3
     reinit_end_after: int = 8
+    reinit_moved_end_after: int = 3
     confirm_end_after: int = 6
     static_confirm_chi2: float = 3.841
     moving_end_veto: bool = True
@@ -1748,9 +1754,16 @@ class NeedleTracker:
             recent = [
                 e for e in self._end_rejected if e.frame >= self._frames - c.reinit_end_window
             ]
-            recent.append(EndObservation(self._frames, z, end.arc_mm, s_kin))
+            recent.append(
+                EndObservation(self._frames, z, end.arc_mm, s_kin, end.moved, end.contrast, img_var)
+            )
             self._end_rejected = recent
             group = _agree_and_advance(recent, c.reinit_end_after, c.end_confirm_mm)
+            if (group is None or group[-1].frame != self._frames) and (
+                end.moved and c.reinit_moved_end_after > 0
+            ):
+                moved = [e for e in recent if e.moved]
+                group = _agree_and_advance(moved, c.reinit_moved_end_after, c.end_confirm_mm)
             if group is None or group[-1].frame != self._frames:
                 return TipEstimate(kin_arc, TipSource.KINEMATICS, kin_var)
             recent = group
