@@ -1,4 +1,5 @@
-"""A moving end that disagrees vetoes the static confirmation of the image end.
+"""Static ends that do not confirm the image end: a moving end disagrees, or most ends
+seen over the group's frames do (``static_confirm_majority``).
 
 Before the image end is confirmed, six static ends that agree and advance with the
 robot's depth confirm it. A dark structure just beyond the tip passes that test: the
@@ -15,6 +16,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+import pytest
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
@@ -96,8 +98,82 @@ def _along_errors(config: TrackerConfig) -> np.ndarray:
 def test_a_creeping_structure_beyond_the_tip_is_not_confirmed():
     on = _along_errors(TrackerConfig())
     off = _along_errors(TrackerConfig(moving_end_veto=False))
-    # measured: without the veto 3.4-4.6 mm too deep from frame 17 on; with it, the
-    # along-needle error stays within the robot's own (about 1.3 mm at the start)
-    assert np.abs(off[20:]).min() > 3.0
+    # measured: without the veto 3.3-4.6 mm too deep from frame 17 on, until three
+    # moving ends restart the offset at frame 43 (reinit_moved_end_after; without
+    # them to the last frame); with it, the along-needle error stays within the
+    # robot's own (about 1.3 mm at the start)
+    assert np.abs(off[16:42]).min() > 3.0
+    assert np.abs(off[42:]).max() < 1.0
     assert np.abs(on).max() < 1.5
     assert float(np.sqrt(np.mean(on**2))) < 0.6
+
+
+def _static(frame: int, z: float, robot_arc: float) -> tuple:
+    """A pending static end ``z`` mm from the robot's arc length ``robot_arc``."""
+    return (frame, z, robot_arc + z, robot_arc, False, 9.0, 0.16)
+
+
+#: realistic curved seed 10 with a robot that reports too little depth, calibrated:
+#: static ends about 4 mm short of the robot in frames 11-12 and 20-23 (two
+#: structures), and between them ends that fall back 0.35 mm per frame, a structure
+#: the robot passes. The six agree and 'advance' only because they were picked by
+#: their offset; the tip was confirmed 5.5 mm short and held there for 18 frames.
+_PICKED = [
+    _static(f, z, 0.35 * f)
+    for f, z in zip(
+        (11, 12, 20, 21, 22, 23), (-4.71, -4.14, -3.90, -4.13, -4.16, -3.94), strict=True
+    )
+]
+_BETWEEN = [_static(f, -1.22 - 0.3 * (f - 13), 0.35 * f) for f in range(13, 19)]
+
+
+def test_a_static_group_that_most_ends_of_its_span_disagree_with_does_not_confirm():
+    # the robot's chi-square test off, so that only the majority decides
+    tracker = _tracker(TrackerConfig(static_confirm_chi2=0.0), [*_PICKED, *_BETWEEN])
+    tracker._frames = 23
+    # six of the twelve ends seen over frames 11-23: not a majority
+    assert tracker._static_confirmation_refused([EndObservation(*e) for e in _PICKED], 0.16)
+    # with one fewer disagreeing end, six of eleven confirm
+    tracker._end_pending = [EndObservation(*e) for e in [*_PICKED, *_BETWEEN[1:]]]
+    assert not tracker._static_confirmation_refused([EndObservation(*e) for e in _PICKED], 0.16)
+    # with the rule off, the picked six confirm
+    off = _tracker(
+        TrackerConfig(static_confirm_chi2=0.0, static_confirm_majority=False),
+        [*_PICKED, *_BETWEEN],
+    )
+    assert not off._static_confirmation_refused([EndObservation(*e) for e in _PICKED], 0.16)
+
+
+@lru_cache(maxsize=1)
+def _curved_robot_short_seed10():
+    """Realistic curved seed 10 (220 frames: the draws depend on the length) with a
+    robot 1 mm and 2 % short, to be tracked with the calibration measured on phantom
+    seed 1000 (void-tip offset -0.478 mm, robot depth scale -2.06 %)."""
+    return simulate_sequence(
+        SimulationConfig.realistic(
+            curved=True, seed=10, depth_bias_mm=-1.0, depth_scale_error=-0.02
+        )
+    )
+
+
+@pytest.mark.slow
+def test_realistic_curved_seed_10_is_not_confirmed_on_a_picked_group():
+    sim = _curved_robot_short_seed10()
+    base = {"void_tip_offset_mm": -0.478, "robot_depth_scale_error": -0.0206}
+
+    def along(config):
+        tracker = NeedleTracker(sim.kinematics, config)
+        errors = []
+        for frame, truth in zip(sim.frames[:60], sim.truth.frames[:60], strict=True):
+            r = tracker.step(frame)
+            errors.append(float((r.tip_lps - truth.tip) @ truth.direction))
+        return np.array(errors)
+
+    on = along(TrackerConfig(**base))
+    off = along(TrackerConfig(**base, static_confirm_majority=False))
+    # measured: without the rule the tip is 4.6-5.7 mm short in frames 23-40 (indices
+    # 22-39); with it, the moving ends confirm the end at frame 35 and the error stays
+    # within the robot's own of the first frames (2.1 mm; 0.55 mm RMSE from frame 23)
+    assert np.abs(off[22:40]).min() > 4.0
+    assert np.abs(on).max() < 3.0
+    assert np.sqrt(np.mean(on[22:] ** 2)) < 0.8

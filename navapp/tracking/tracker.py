@@ -311,6 +311,12 @@ class TrackerConfig:
         60-frame simulation confirmed a dark structure 3.4 mm beyond the tip at frame
         17 (its edge crept 1.3 mm while the robot advanced 2.0) against a moving end
         1.3 mm short of the robot's depth, and kept the 4 mm error for 40 frames.
+        static_confirm_majority (on): nor while the group holds half or fewer of the
+        ends seen over its frames. The group is picked by its offset, so members
+        from two structures at times that happen to agree pass the advance test;
+        realistic curved seed 10, with a robot that reports too little depth,
+        calibrated, confirmed six of the twelve ends of frames 11-23 and held the tip
+        5.5 mm short for 18 frames.
         static_end_without_motion (on): before the confirmation, when a frame to
         compare with exists but the moving end finds nothing, the static end (the
         step nearest the expected tip) still counts toward the confirmation of
@@ -419,6 +425,7 @@ class TrackerConfig:
     reinit_after: int = 3
     reinit_end_after: int = 8
     reinit_moved_end_after: int = 3
+    static_confirm_majority: bool = True
     confirm_end_after: int = 6
     static_confirm_chi2: float = 3.841
     moving_end_veto: bool = True
@@ -1685,6 +1692,11 @@ class NeedleTracker:
         depth makes likely.
         """
         c = self.config
+        if c.static_confirm_majority:
+            first, last = group[0].frame, group[-1].frame
+            seen = sum(1 for e in self._end_pending if first <= e.frame <= last)
+            if 2 * len(group) <= seen:
+                return True
         z = float(np.median([e.offset_mm for e in group]))
         if c.moving_end_veto and any(
             e.moved and abs(e.offset_mm - z) > c.end_confirm_mm for e in self._end_pending
