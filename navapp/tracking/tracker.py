@@ -356,9 +356,9 @@ class TrackerConfig:
         advance with the robot's depth, or reinit_moved_end_after such moving ends (0:
         off), the evidence that confirms an end before the confirmation
         (confirm_moved_end_after): a wrong static confirmation, a structure beyond
-        the tip, otherwise held until 8 static ends outvote it (realistic straight
-        seed 18, calibrated: 83 frames 3.6-6.7 mm deep), while the start of a gap the
-        tip is in stands still and makes none. A shape restart must also agree with the
+        the tip, is otherwise held until 8 rejected ends agree (realistic straight
+        seed 18, calibrated: 83 frames 3.6-6.7 mm deep, 19 with the rule), while the
+        start of a gap the tip is in stands still and makes none. A shape restart must also agree with the
         robot's kinematics jointly at 99.9 %; with reinit_component_chi2 > 0 (off by
         default; 10.83 is the 99.9 % point of one degree of freedom) also in each
         parameter alone, so that a restart cannot put all of its disagreement into
