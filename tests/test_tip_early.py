@@ -11,38 +11,30 @@
 
 from __future__ import annotations
 
+from tracking_runs import along_errors
+
 from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
 from navapp.tracking.simulator import SimulationConfig, simulate_sequence
 from navapp.tracking.tracker import TrackerConfig
 
 
-def _along(sim, config: TrackerConfig, frames: int) -> tuple[list[float], NeedleTracker]:
-    """Signed along-needle tip errors (mm) of the first ``frames`` frames, and the tracker."""
-    tracker = NeedleTracker(sim.kinematics, config)
-    along = []
-    for frame, truth in zip(sim.frames[:frames], sim.truth.frames, strict=False):
-        r = tracker.step(frame)
-        along.append(float((r.tip_lps - truth.tip) @ truth.direction))
-    return along, tracker
-
-
 def test_first_frame_end_is_seen_and_strong_static_ends_pull_the_tip():
     # thesis images, robot wrong (entry 1.5 mm, depth bias and scale): the robot's tip is
     # 2.9 mm too deep in the first frames; the image end is confirmed only at frame 7
     sim = simulate_sequence(SimulationConfig(kinematic_errors=True, seed=3, frames=4))
-    on, tracker = _along(sim, TrackerConfig(), 4)
+    on, tracker = along_errors(sim, TrackerConfig(), 4)
     # measured 0.43 / 0.44 / 0.49 / -0.02 mm; every frame gave a static end, each
     # 88-116 noise units high
     assert max(abs(a) for a in on) < 0.7
     assert len(tracker._end_pending) == 4
     assert min(e.contrast for e in tracker._end_pending) > 50.0
-    narrow, tracker = _along(sim, TrackerConfig(tip_band_follows_detection=False), 4)
+    narrow, tracker = along_errors(sim, TrackerConfig(tip_band_follows_detection=False), 4)
     # measured: frame 1 2.89 mm (its profile all masked: no end), then as above
     assert narrow[0] > 2.5
     assert max(abs(a) for a in narrow[1:]) < 0.7
     assert len(tracker._end_pending) == 3
-    weak, _ = _along(sim, TrackerConfig(strong_end_contrast=0.0), 4)
+    weak, _ = along_errors(sim, TrackerConfig(strong_end_contrast=0.0), 4)
     # measured 2.89 / 2.93 / 3.00 / 2.47 mm: the robot's depth until the confirmation
     assert min(weak) > 2.3
 

@@ -10,10 +10,12 @@ at frame 20 and held until frame 103; three moving ends restart it at frame 39.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
 import pytest
+from tracking_runs import along_errors
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
@@ -113,16 +115,8 @@ def _seed18_calibrated():
 def test_realistic_seed_18_calibrated_recovers_from_the_wrong_confirmation():
     sim = _seed18_calibrated()
     base = TrackerConfig(void_tip_offset_mm=-0.430, robot_depth_scale_error=0.0194)
-
-    def along(config):
-        tracker = NeedleTracker(sim.kinematics, config)
-        errors = []
-        for frame, truth in zip(sim.frames[:110], sim.truth.frames[:110], strict=True):
-            r = tracker.step(frame)
-            errors.append(float((r.tip_lps - truth.tip) @ truth.direction))
-        return np.array(errors)
-
-    on, off = along(base), along(TrackerConfig(**{**base.__dict__, "reinit_moved_end_after": 0}))
+    on, _ = along_errors(sim, base, 110)
+    off, _ = along_errors(sim, replace(base, reinit_moved_end_after=0), 110)
     # measured: the structure confirmed at frame 20 holds the tip 3.6-5.3 mm deep in
     # both until frame 38 (index 37); the restart at frame 39 brings it back
     assert np.abs(on[22:37]).min() > 3.0

@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from tracking_runs import along_errors
 
 from navapp.tracking import NeedleTracker
 from navapp.tracking.result import TipSource
@@ -160,17 +161,8 @@ def _curved_robot_short_seed10():
 def test_realistic_curved_seed_10_is_not_confirmed_on_a_picked_group():
     sim = _curved_robot_short_seed10()
     base = {"void_tip_offset_mm": -0.478, "robot_depth_scale_error": -0.0206}
-
-    def along(config):
-        tracker = NeedleTracker(sim.kinematics, config)
-        errors = []
-        for frame, truth in zip(sim.frames[:60], sim.truth.frames[:60], strict=True):
-            r = tracker.step(frame)
-            errors.append(float((r.tip_lps - truth.tip) @ truth.direction))
-        return np.array(errors)
-
-    on = along(TrackerConfig(**base))
-    off = along(TrackerConfig(**base, static_confirm_majority=False))
+    on, _ = along_errors(sim, TrackerConfig(**base), 60)
+    off, _ = along_errors(sim, TrackerConfig(**base, static_confirm_majority=False), 60)
     # measured: without the rule the tip is 4.6-5.7 mm short in frames 23-40 (indices
     # 22-39); with it, the moving ends confirm the end at frame 35 and the error stays
     # within the robot's own of the first frames (2.1 mm; 0.55 mm RMSE from frame 23)

@@ -358,10 +358,10 @@ class TrackerConfig:
         (confirm_moved_end_after): a wrong static confirmation, a structure beyond
         the tip, is otherwise held until 8 rejected ends agree (realistic straight
         seed 18, calibrated: 83 frames 3.6-6.7 mm deep, 19 with the rule), while the
-        start of a gap the tip is in stands still and makes none. A shape restart must also agree with the
-        robot's kinematics jointly at 99.9 %; with reinit_component_chi2 > 0 (off by
-        default; 10.83 is the 99.9 % point of one degree of freedom) also in each
-        parameter alone, so that a restart cannot put all of its disagreement into
+        start of a gap the tip is in stands still and makes none. A shape restart
+        must also agree with the robot's kinematics jointly at 99.9 %; with
+        reinit_component_chi2 > 0 (off by default; 10.83 is the 99.9 % point of one
+        degree of freedom) also in each parameter alone, so that a restart cannot put all of its disagreement into
         one parameter (the joint 3-parameter gate lets one lie 4 sigma out). On, it
         took realistic curved seed 4 with the robot's depth -1 mm / +3 % from 0.934
         to 0.505 mm, but with kappa_bound_chi2 on that seed is at 0.539 without it,
