@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from tracking_runs import assert_same_tips_wider_intervals
 
 from navapp.sequence import TrackingSequence
 from navapp.tracking import NeedleTracker
@@ -87,14 +88,7 @@ def test_each_source_reports_its_own_uncertainty(thesis_run):
 
 def test_the_systematic_terms_widen_the_interval_and_never_move_the_tip(thesis_run):
     _, default, none = thesis_run
-    for a, b in zip(default, none, strict=True):
-        assert a.status is b.status and a.tip_source is b.tip_source
-        if a.tip_lps is None:
-            assert b.tip_lps is None
-            continue
-        np.testing.assert_array_equal(a.tip_lps, b.tip_lps)
-        assert a.tip_sigma_along_mm >= b.tip_sigma_along_mm
-        assert a.tip_sigma_lateral_mm >= b.tip_sigma_lateral_mm
+    assert_same_tips_wider_intervals(default, none)
     # after many frames the filter claims more than one detection can show
     late = [(a, b) for a, b in zip(default[40:], none[40:], strict=True) if a.tip_lps is not None]
     assert any(a.tip_sigma_lateral_mm > 1.2 * b.tip_sigma_lateral_mm for a, b in late)

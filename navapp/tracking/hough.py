@@ -44,6 +44,7 @@ __all__ = [
     "hough_circles_bounded",
     "hough_lines_bounded",
     "hough_tangent_arcs",
+    "residual_correlation_inflation",
 ]
 
 
@@ -571,6 +572,57 @@ def fit_arc(
         return None
     cov[:n_par, :n_par] = rms * rms * inv
     return ArcFit(shape, cov, rms, inl, s, lat, extent)
+
+
+def residual_correlation_inflation(
+    s: np.ndarray, lateral: np.ndarray, bin_mm: float, n_par: int
+) -> float:
+    """Variance inflation (>= 1) for a fit whose residuals err alike along the needle.
+
+    ``s`` (N,) arc length (mm) and ``lateral`` (N,) residual (mm) of the fit's inliers.
+    The residuals are averaged in ``bin_mm`` bins along the needle (the distance over
+    which :func:`fit_arc` counts one independent sample), and the lag-1 correlation
+    ``rho`` of neighbouring filled bins, corrected for its small-sample bias, is the
+    AR(1) estimate of how alike they err: a dark structure beside the void or a bend
+    the model lacks pulls many neighbouring rows the same way, which the fit's
+    ``rms^2 (J^T W J)^-1`` counts as independent evidence. The estimate's variance
+    then grows by ``(1 + rho) / (1 - rho)``, the AR(1) factor for a mean (and, the
+    regressor ``s`` being a trend, for a slope too), at most ``n_bins / (n_par + 1)``:
+    no fewer than ``n_par + 1`` independent bins. ``rho <= 0`` or fewer than
+    ``n_par + 2`` bins (and at least 5): 1. A short fit absorbs part of a slow error
+    into its own line, where no residual shows it, so there the factor stays low
+    (:mod:`tests.test_tracking_residual_correlation`).
+    """
+    s = np.asarray(s, dtype=np.float64)
+    if s.size < 2:
+        return 1.0
+    idx = ((s - float(np.minimum.reduce(s))) / bin_mm).astype(np.intp)
+    n_bins = int(np.maximum.reduce(idx)) + 1
+    counts = np.bincount(idx, minlength=n_bins)
+    sums = np.bincount(idx, weights=np.asarray(lateral, dtype=np.float64), minlength=n_bins)
+    filled = counts > 0
+    means = sums[filled] / counts[filled]
+    n = len(means)
+    if n < max(n_par + 2, 5):
+        return 1.0
+    # neighbouring bins only where both are filled (a gap breaks the chain)
+    pos = np.nonzero(filled)[0]
+    adjacent = np.diff(pos) == 1
+    centred = means - float(np.add.reduce(means)) / n
+    denom = float(centred @ centred)
+    if denom <= 0.0 or not adjacent.any():
+        return 1.0
+    num = float((centred[:-1] * centred[1:]) @ adjacent)
+    r1 = (num / int(np.count_nonzero(adjacent))) / (denom / n)
+    # the sample estimate reads low by about (1 + 4 rho) / n (Marriott and Pope,
+    # 1954): unbiased, rho = (n r1 + 1) / (n - 4)
+    rho = (n * r1 + 1.0) / (n - 4.0)
+    if not math.isfinite(rho) or rho <= 0.0:
+        return 1.0
+    cap = n / (n_par + 1)
+    if rho >= 1.0:
+        return max(cap, 1.0)
+    return float(min(max((1.0 + rho) / (1.0 - rho), 1.0), max(cap, 1.0)))
 
 
 def _fit_line(

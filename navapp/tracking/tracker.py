@@ -60,7 +60,12 @@ from navapp.geometry import PlaneGeometry, normalize
 from navapp.sequence import Frame, Kinematics, TrackingSequence
 from navapp.tracking.curve import ArcShape
 from navapp.tracking.frozen import build_frozen
-from navapp.tracking.hough import fit_arc, hough_lines_bounded, hough_tangent_arcs
+from navapp.tracking.hough import (
+    fit_arc,
+    hough_lines_bounded,
+    hough_tangent_arcs,
+    residual_correlation_inflation,
+)
 from navapp.tracking.kalman import CHI2_999, KalmanFilter
 from navapp.tracking.prior import PlanePrior, project_kinematics
 from navapp.tracking.result import TipSource, TrackResult, TrackStatus
@@ -214,6 +219,13 @@ class TrackerConfig:
         alike from frame to frame, so the filter's average over frames is no better
         than one of them: with the filter's covariance alone the 95 % interval held
         the lateral error in 62.4 % of realistic curved frames, seeds 0-9),
+        lateral_residual_correlation (on: that detection's covariance is first
+        widened by its residuals' correlation along the needle, see
+        :func:`~navapp.tracking.hough.residual_correlation_inflation`, because its
+        rows err alike too; the interval only: widening the filter's measurement
+        covariance as well made realistic straight seed 17 0.36 mm worse. Realistic
+        curved seeds 0-9: 87.8 -> 95.0 % of the lateral errors inside, the median 95 %
+        half-width 0.26 -> 0.38 mm),
         sigma_end_floor_mm, end_confirm_mm (the first two image ends must agree this
         well before the image moves the tip), min_visibility (signal needed beside
         the needle for its end to be visible).
@@ -410,6 +422,7 @@ class TrackerConfig:
     void_tip_offset_mm: float = 0.0
     void_tip_offset_sigma_mm: float = 0.5
     lateral_sigma_from_detection: bool = True
+    lateral_residual_correlation: bool = True
     sigma_end_floor_mm: float = 0.4
     band_step_s_mm: float = 0.704
     tip_step_s_mm: float = 0.352
@@ -463,7 +476,10 @@ class Detection:
     ``shape`` in the plane's reference frame with ``covariance`` (3, 3); ``coverage``
     and ``snr`` the quality figures; ``band``, ``strip`` (the band's samples), ``level`` and ``strip_range`` (the band's 1st and 99th intensity
     percentiles) and ``lateral`` (R,) (the detection's offset in every band row) are
-    kept for the tip search.
+    kept for the tip search. ``residual_inflation`` (>= 1): how much more the shape
+    is uncertain than ``covariance`` says, its residuals erring alike along the
+    needle (:func:`~navapp.tracking.hough.residual_correlation_inflation`); it widens
+    the reported lateral interval only.
     """
 
     shape: ArcShape
@@ -477,6 +493,7 @@ class Detection:
     strip_range: tuple[float, float]
     lateral: np.ndarray
     pixels: np.ndarray | None = None
+    residual_inflation: float = 1.0
 
     @classmethod
     def _of(
@@ -492,6 +509,7 @@ class Detection:
         strip_range,
         lateral,
         pixels,
+        residual_inflation=1.0,
     ) -> Detection:
         """``Detection(...)`` without ``__init__`` (:func:`build_frozen`; once per frame)."""
         return build_frozen(
@@ -507,6 +525,7 @@ class Detection:
             strip_range=strip_range,
             lateral=lateral,
             pixels=pixels,
+            residual_inflation=residual_inflation,
         )
 
 
@@ -706,7 +725,10 @@ class NeedleTracker:
                 self._tip_history.append((s_kin, detection.pixels, prior))
             self._missed = 0
             self._accepted_any = True
-            self._last_accepted_detection = (prior, detection.covariance)
+            cov_floor = detection.covariance
+            if detection.residual_inflation > 1.0:
+                cov_floor = cov_floor * detection.residual_inflation
+            self._last_accepted_detection = (prior, cov_floor)
             status = TrackStatus.TRACKED
         else:
             self._missed += int(in_plane)
@@ -1310,9 +1332,26 @@ class NeedleTracker:
             return None
         if fit.inlier_extent < c.min_length_mm:
             return None
+        inflation = 1.0
+        if c.lateral_residual_correlation:
+            inl = fit.inliers
+            inflation = residual_correlation_inflation(
+                fit.s[inl], fit.lateral[inl], c.correlation_mm, 3 if self.curved else 2
+            )
         cov = fit.covariance + _DETECTION_COVARIANCE_FLOOR
         return Detection._of(
-            fit.shape, cov, coverage, snr, fit.rms, band, strip, level, strip_range, y_fit, pixels
+            fit.shape,
+            cov,
+            coverage,
+            snr,
+            fit.rms,
+            band,
+            strip,
+            level,
+            strip_range,
+            y_fit,
+            pixels,
+            inflation,
         )
 
     # ------------------------------------------------------------------- tip
