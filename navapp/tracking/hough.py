@@ -596,33 +596,30 @@ def residual_correlation_inflation(
     s = np.asarray(s, dtype=np.float64)
     if s.size < 2:
         return 1.0
-    idx = ((s - float(np.minimum.reduce(s))) / bin_mm).astype(np.intp)
-    n_bins = int(np.maximum.reduce(idx)) + 1
-    counts = np.bincount(idx, minlength=n_bins)
-    sums = np.bincount(idx, weights=np.asarray(lateral, dtype=np.float64), minlength=n_bins)
+    idx = ((s - np.minimum.reduce(s)) * (1.0 / bin_mm)).astype(np.intp)
+    counts = np.bincount(idx)
+    sums = np.bincount(idx, weights=np.asarray(lateral, dtype=np.float64))
     filled = counts > 0
-    means = sums[filled] / counts[filled]
-    n = len(means)
+    n = int(np.count_nonzero(filled))
     if n < max(n_par + 2, 5):
         return 1.0
-    # neighbouring bins only where both are filled (a gap breaks the chain)
-    pos = np.nonzero(filled)[0]
-    adjacent = np.diff(pos) == 1
-    centred = means - float(np.add.reduce(means)) / n
+    # an empty bin counts zero in every sum, so it breaks the chain of neighbours
+    means = sums / np.maximum(counts, 1)
+    centred = (means - float(np.add.reduce(means)) / n) * filled
     denom = float(centred @ centred)
-    if denom <= 0.0 or not adjacent.any():
+    n_pairs = int(np.count_nonzero(filled[:-1] & filled[1:]))
+    if denom <= 0.0 or not n_pairs:
         return 1.0
-    num = float((centred[:-1] * centred[1:]) @ adjacent)
-    r1 = (num / int(np.count_nonzero(adjacent))) / (denom / n)
+    r1 = (float(centred[:-1] @ centred[1:]) / n_pairs) / (denom / n)
     # the sample estimate reads low by about (1 + 4 rho) / n (Marriott and Pope,
     # 1954): unbiased, rho = (n r1 + 1) / (n - 4)
     rho = (n * r1 + 1.0) / (n - 4.0)
     if not math.isfinite(rho) or rho <= 0.0:
         return 1.0
-    cap = n / (n_par + 1)
+    cap = max(n / (n_par + 1), 1.0)
     if rho >= 1.0:
-        return max(cap, 1.0)
-    return float(min(max((1.0 + rho) / (1.0 - rho), 1.0), max(cap, 1.0)))
+        return cap
+    return min(max((1.0 + rho) / (1.0 - rho), 1.0), cap)
 
 
 def _fit_line(
