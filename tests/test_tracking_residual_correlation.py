@@ -82,6 +82,15 @@ def test_too_few_bins_anticorrelation_and_flat_residuals_give_one():
     assert residual_correlation_inflation(np.array([]), np.array([]), 1.0, 2) == 1.0
 
 
+def test_non_finite_input_gives_one_not_an_error():
+    s = np.arange(40.0)
+    lateral = np.sin(s / 5.0)
+    for bad_s in (np.where(s == 7.0, np.nan, s), np.where(s == 7.0, np.inf, s)):
+        assert residual_correlation_inflation(bad_s, lateral, 1.0, 2) == 1.0
+    assert residual_correlation_inflation(s, np.where(s == 7.0, np.nan, lateral), 1.0, 2) == 1.0
+    assert residual_correlation_inflation(s, lateral, 0.0, 2) == 1.0
+
+
 def test_only_neighbouring_bins_are_compared():
     # a smooth error sampled every bin is strongly alike; sampled every other bin,
     # no two filled bins are neighbours and nothing says how alike they are

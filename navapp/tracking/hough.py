@@ -594,11 +594,18 @@ def residual_correlation_inflation(
     (:mod:`tests.test_tracking_residual_correlation`).
     """
     s = np.asarray(s, dtype=np.float64)
-    if s.size < 2:
+    if s.size < 2 or not bin_mm > 0.0:
         return 1.0
-    idx = ((s - np.minimum.reduce(s)) * (1.0 / bin_mm)).astype(np.intp)
+    lo = float(np.minimum.reduce(s))
+    span = (float(np.maximum.reduce(s)) - lo) / bin_mm
+    if not 0.0 <= span < 1e6:  # NaN or infinite arc lengths: nothing to estimate
+        return 1.0
+    idx = ((s - lo) * (1.0 / bin_mm)).astype(np.intp)
     counts = np.bincount(idx)
-    sums = np.bincount(idx, weights=np.asarray(lateral, dtype=np.float64))
+    lateral = np.asarray(lateral, dtype=np.float64)
+    if not math.isfinite(float(np.add.reduce(lateral))):
+        return 1.0
+    sums = np.bincount(idx, weights=lateral)
     filled = counts > 0
     n = int(np.count_nonzero(filled))
     if n < max(n_par + 2, 5):
