@@ -68,6 +68,10 @@ def run_app(display: str, tmp_path: Path, *args: str) -> subprocess.CompletedPro
         NAVAPP_CACHE_DIR=str(tmp_path / "cache"),
         NAVAPP_CONFIG_DIR=str(tmp_path / "config"),
         PYTHONPATH=str(REPO),
+        # a crash in the child (one SIGSEGV with empty output in about 50 runs on
+        # 2026-12-25, not reproduced since) then leaves its stack and its output so far
+        PYTHONFAULTHANDLER="1",
+        PYTHONUNBUFFERED="1",
     )
     return subprocess.run(
         [sys.executable, "-m", "navapp", "gui", *args],
