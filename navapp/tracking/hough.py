@@ -588,13 +588,14 @@ def residual_correlation_inflation(
     ``rms^2 (J^T W J)^-1`` counts as independent evidence. The estimate's variance
     then grows by ``(1 + rho) / (1 - rho)``, the AR(1) factor for a mean (and, the
     regressor ``s`` being a trend, for a slope too), at most ``n_bins / (n_par + 1)``:
-    no fewer than ``n_par + 1`` independent bins. ``rho <= 0`` or fewer than
-    ``n_par + 2`` bins (and at least 5): 1. A short fit absorbs part of a slow error
+    no fewer than ``n_par + 1`` independent bins. ``rho <= 0``, fewer than
+    ``max(n_par + 2, 5)`` filled bins, or non-finite input: 1. A short fit absorbs part of a slow error
     into its own line, where no residual shows it, so there the factor stays low
     (:mod:`tests.test_tracking_residual_correlation`).
     """
     s = np.asarray(s, dtype=np.float64)
-    if s.size < 2 or not bin_mm > 0.0:
+    lateral = np.asarray(lateral, dtype=np.float64)
+    if s.size < 2 or not bin_mm > 0.0 or not math.isfinite(float(np.add.reduce(lateral))):
         return 1.0
     lo = float(np.minimum.reduce(s))
     span = (float(np.maximum.reduce(s)) - lo) / bin_mm
@@ -602,9 +603,6 @@ def residual_correlation_inflation(
         return 1.0
     idx = ((s - lo) * (1.0 / bin_mm)).astype(np.intp)
     counts = np.bincount(idx)
-    lateral = np.asarray(lateral, dtype=np.float64)
-    if not math.isfinite(float(np.add.reduce(lateral))):
-        return 1.0
     sums = np.bincount(idx, weights=lateral)
     filled = counts > 0
     n = int(np.count_nonzero(filled))
@@ -623,10 +621,10 @@ def residual_correlation_inflation(
     rho = (n * r1 + 1.0) / (n - 4.0)
     if not math.isfinite(rho) or rho <= 0.0:
         return 1.0
-    cap = max(n / (n_par + 1), 1.0)
+    cap = n / (n_par + 1)  # > 1: at least max(n_par + 2, 5) bins
     if rho >= 1.0:
         return cap
-    return min(max((1.0 + rho) / (1.0 - rho), 1.0), cap)
+    return min((1.0 + rho) / (1.0 - rho), cap)
 
 
 def _fit_line(
