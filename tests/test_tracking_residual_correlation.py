@@ -13,10 +13,9 @@ import math
 
 import numpy as np
 import pytest
-from tracking_runs import assert_same_tips_wider_intervals
+from tracking_runs import assert_same_tips_wider_intervals, track
 
 from navapp.sequence import TrackingSequence
-from navapp.tracking import NeedleTracker
 from navapp.tracking.curve import ArcShape
 from navapp.tracking.evaluation import Z_95, evaluate
 from navapp.tracking.hough import fit_arc, residual_correlation_inflation
@@ -152,11 +151,10 @@ def test_a_short_fit_hides_part_of_a_slow_error():
 
 def _track_both(sim) -> tuple[list, list]:
     """``sim`` tracked with the inflation and without: (results on, results off)."""
-    runs = []
-    for on in (True, False):
-        tracker = NeedleTracker(sim.kinematics, TrackerConfig(lateral_residual_correlation=on))
-        runs.append([tracker.step(f) for f in sim.frames])
-    return runs[0], runs[1]
+    return (
+        track(sim, TrackerConfig(lateral_residual_correlation=True)),
+        track(sim, TrackerConfig(lateral_residual_correlation=False)),
+    )
 
 
 def test_the_inflation_widens_the_lateral_interval_and_never_moves_the_tip():

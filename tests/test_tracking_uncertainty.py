@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from tracking_runs import assert_same_tips_wider_intervals
+from tracking_runs import assert_same_tips_wider_intervals, track
 
 from navapp.sequence import TrackingSequence
-from navapp.tracking import NeedleTracker
 from navapp.tracking.curve import ArcShape
 from navapp.tracking.evaluation import Z_95, evaluate
 from navapp.tracking.result import TipSource, TrackStatus
@@ -61,15 +60,10 @@ def thesis_run():
     the default uncertainty and with the filter's covariance alone (no void-tip offset
     error, no floor from the newest detection)."""
     sim = simulate_sequence(SimulationConfig(kinematic_errors=True, frames=60, seed=3))
-    default = _track(sim, TrackerConfig())
+    default = track(sim, TrackerConfig())
     alone = TrackerConfig(void_tip_offset_sigma_mm=0.0, lateral_sigma_from_detection=False)
-    none = _track(sim, alone)
+    none = track(sim, alone)
     return sim, default, none
-
-
-def _track(sim, config) -> list:
-    tracker = NeedleTracker(sim.kinematics, config)
-    return [tracker.step(f) for f in sim.frames]
 
 
 def test_each_source_reports_its_own_uncertainty(thesis_run):
@@ -108,7 +102,7 @@ def test_on_realistic_images_the_interval_holds_the_error_and_warns_of_confident
     sim = simulate_sequence(SimulationConfig.realistic(seed=15))
     seq = TrackingSequence.open(sim.write(tmp_path / "seq"))
     config = TrackerConfig()
-    results = _track(sim, config)
+    results = track(sim, config)
     robot_sd = math.hypot(config.sigma_depth_mm, config.depth_noise_mm)
     early = results[:10]
     assert all(r.tip_source is TipSource.KINEMATICS for r in early)

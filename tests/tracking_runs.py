@@ -8,6 +8,12 @@ from navapp.tracking import NeedleTracker, TrackerConfig
 from navapp.tracking.simulator import SimulatedSequence
 
 
+def track(sim: SimulatedSequence, config: TrackerConfig) -> list:
+    """Every frame of ``sim`` tracked with ``config``: the results, in order."""
+    tracker = NeedleTracker(sim.kinematics, config)
+    return [tracker.step(f) for f in sim.frames]
+
+
 def along_errors(
     sim: SimulatedSequence, config: TrackerConfig, frames: int
 ) -> tuple[np.ndarray, NeedleTracker]:
